@@ -24,7 +24,8 @@ setup(
     entry_points={
         'console_scripts': [
             'player_node = graft_imu.player_node:main',
-            'relacc-bag = graft_imu.bag_cli:main'
+            'relacc-bag = graft_imu.bag_cli:main',
+            'relacc-basebag = graft_imu.basebag:main'
         ],
     },
 )
