@@ -1,0 +1,94 @@
+"""Boundary conversions NED/FRD <-> ENU/FLU: hand-checked cases and round trips."""
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from gnss_ins_ekf import attitude as att
+from gnss_ins_ekf import earth, frames
+
+
+def _ros_dcm(q_xyzw):
+    return Rotation.from_quat(q_xyzw).as_matrix()  # scipy uses the ROS order [x,y,z,w]
+
+
+def test_yaw_zero_faces_north():
+    # yaw 0 in NED = facing north = ROS yaw +90 deg in ENU
+    q = frames.q_nb_to_ros(att.euler_to_quat([0.0, 0.0, 0.0]))
+    assert np.allclose(q, [0, 0, np.sqrt(0.5), np.sqrt(0.5)], atol=1e-15)
+    assert np.allclose(frames.ros_rpy(att.euler_to_quat([0, 0, 0])), [0, 0, np.pi / 2], atol=1e-15)
+    # facing east (NED yaw 90) = ROS yaw 0 = identity orientation
+    q = frames.q_nb_to_ros(att.euler_to_quat([0.0, 0.0, np.pi / 2]))
+    assert np.allclose(q, [0, 0, 0, 1], atol=1e-15)
+    # REP-103: positive rotation about +y (left) turns x down, so a raised nose is negative ROS pitch
+    rpy = frames.ros_rpy(att.euler_to_quat([0.2, 0.1, 0.3]))
+    assert np.allclose(rpy, [0.2, -0.1, np.pi / 2 - 0.3], atol=1e-14)
+
+
+def test_attitude_consistent_with_vectors():
+    rng = np.random.default_rng(11)
+    q_nb = att.euler_to_quat(rng.uniform([-np.pi, -1.4, -np.pi], [np.pi, 1.4, np.pi], (200, 3)))
+    v_frd = rng.normal(size=(200, 3))
+    q_ros = frames.q_nb_to_ros(q_nb)
+    # rotating an FLU vector with the ROS orientation gives the ENU image of the NED vector
+    lhs = np.einsum('nij,nj->ni', _ros_dcm(q_ros), frames.frd_to_flu(v_frd))
+    rhs = frames.ned_to_enu(att.quat_rotate(q_nb, v_frd))
+    assert np.allclose(lhs, rhs, atol=1e-14)
+    assert np.allclose(_ros_dcm(q_ros), frames.dcm_nb_to_ros(att.quat_to_dcm(q_nb)), atol=1e-14)
+    back = frames.ros_to_q_nb(q_ros)
+    assert np.allclose(back, att.quat_normalize(q_nb, True), atol=1e-15)
+    assert np.all(q_ros[:, 3] >= 0)
+
+
+def test_vectors_and_rates():
+    v = np.array([1.0, 2.0, 3.0])  # N, E, D
+    assert np.allclose(frames.ned_to_enu(v), [2, 1, -3])
+    assert np.allclose(frames.enu_to_ned(frames.ned_to_enu(v)), v)
+    assert np.allclose(frames.frd_to_flu(v), [1, -2, -3])
+    assert np.allclose(frames.flu_to_frd(frames.frd_to_flu(v)), v)
+    # IMU: a level vehicle at rest measures specific force -g down (FRD) = +g up (FLU, REP-145)
+    w, a = frames.increments_to_ros_imu([[0, 0, 1e-4]], [[0, 0, -0.049]], [0.005])
+    assert np.allclose(a, [[0, 0, 9.8]]) and np.allclose(w, [[0, 0, -0.02]])
+    dth, dv = frames.ros_imu_to_increments(w, a, [0.005])
+    assert np.allclose(dth, [[0, 0, 1e-4]], atol=1e-18) and np.allclose(dv, [[0, 0, -0.049]], atol=1e-16)
+
+
+def test_body_velocity():
+    q = att.euler_to_quat([0.0, 0.0, np.pi / 2])  # facing east
+    assert np.allclose(frames.ned_velocity_to_body_flu([0, 5, 0], q), [5, 0, 0], atol=1e-14)
+    assert np.allclose(frames.ned_velocity_to_body_flu([5, 0, 0], q), [0, 5, 0], atol=1e-14)  # north = left
+    rng = np.random.default_rng(12)
+    qs = att.euler_to_quat(rng.uniform(-1, 1, (50, 3)))
+    vs = rng.normal(size=(50, 3))
+    assert np.allclose(frames.body_flu_velocity_to_ned(frames.ned_velocity_to_body_flu(vs, qs), qs), vs)
+
+
+def test_map_positions():
+    datum = (np.radians(30.4447858), np.radians(114.4718661), 21.1)
+    rm, rn = earth.radii(datum[0])
+    enu = frames.geodetic_to_map(datum[0], datum[1] + 100.0 / ((rn + datum[2]) * np.cos(datum[0])),
+                                 datum[2], datum)
+    # along the parallel: ~100 m east; the chord also points north (meridian convergence) and down
+    assert enu[0] == pytest.approx(100.0, abs=1e-5)
+    assert enu[1] == pytest.approx(100.0 ** 2 * np.tan(datum[0]) / (2 * (rn + datum[2])), rel=1e-3)
+    assert enu[2] == pytest.approx(-100.0 ** 2 / (2 * (rn + datum[2])), rel=1e-3)
+    pts = np.random.default_rng(13).normal(0, 3000, (300, 3))
+    la, lo, h = frames.map_to_geodetic(pts, datum)
+    assert np.max(np.abs(frames.geodetic_to_map(la, lo, h, datum) - pts)) < 1e-8
+
+
+def test_covariances():
+    rng = np.random.default_rng(14)
+    m = rng.normal(size=(6, 6))
+    p = m @ m.T
+    pe = frames.cov_ned_to_enu(p)
+    # independent: covariance of transformed samples
+    x = rng.multivariate_normal(np.zeros(6), p, 200000)
+    y = np.concatenate([frames.ned_to_enu(x[:, :3]), frames.ned_to_enu(x[:, 3:])], 1)
+    assert np.allclose(np.cov(y.T), pe, atol=0.05 * np.max(np.abs(p)))
+    assert pe[0, 0] == p[1, 1] and pe[2, 5] == p[2, 5] and pe[0, 4] == p[1, 3]
+    assert np.allclose(frames.cov_enu_to_ned(pe), p, atol=1e-14)
+    pb = frames.cov_frd_to_flu(p[:3, :3])
+    assert pb[0, 1] == -p[0, 1] and pb[1, 2] == p[1, 2]
+    assert np.allclose(frames.cov_flu_to_frd(pb), p[:3, :3])
+    with pytest.raises(ValueError, match='3k x 3k'):
+        frames.rotate_covariance(np.eye(4), np.eye(3))
