@@ -1,0 +1,231 @@
+"""Navigation errors of a solution against a reference at matching stamps (issue 6, item 1).
+
+Input (what the ROS side delivers, nav_msgs/Odometry per ../shared/design/interfaces.md), for the
+solution and the reference alike, as a :class:`Trajectory`:
+
+- ``stamp_ns`` (N,) int64 header stamps [ns];
+- ``position`` (N, 3) [m] in the local ENU frame ``map`` whose origin is the datum;
+- ``orientation`` (N, 4) quaternion ``[x, y, z, w]`` of the body FLU frame w.r.t. the ENU axes of
+  ``map`` (REP-105: the pose is expressed in ``header.frame_id``);
+- ``velocity`` (N, 3) [m/s] linear velocity in the body (child) frame FLU.
+
+Output, an :class:`ErrorSeries` with nine channels :data:`CHANNELS` (solution - reference), all in the
+local NED frame of the *reference point* (not of the datum: 28 km from the datum the two differ by
+~0.25 deg):
+
+- position error north, east, down [m]: ``C_n(ref) <- e  C_e <- n(datum)  (p_sol - p_ref)_ned``
+  -- the ``map`` difference is exact (one Cartesian frame), then rotated;
+- velocity error north, east, down [m/s]: both velocities are taken to the datum NED frame with
+  their own attitude, rotated to the reference point's NED, then differenced;
+- attitude error roll, pitch, yaw [deg]: **Euler differences** (the paper's roll/pitch/heading
+  errors), ZYX Euler angles of each body w.r.t. the reference point's NED, ``sol - ref``, each wrapped
+  to [-180, 180) (the yaw wrap is what matters: 179 deg vs -179 deg is an error of -2 deg, not
+  358).  Not the small-angle rotation vector: for the errors of interest (< 1 deg, level vehicle)
+  the two agree to first order, but the Euler difference is what Tables IV/V tabulate.
+
+Everything frame-related is done by ``gnss_ins_ekf.frames`` / ``earth`` / ``attitude``.
+
+Matching: a solution sample is paired with the reference sample of the same stamp (integer ns,
+``tolerance_ns = 0``) or, with a tolerance, the nearest reference stamp within ``tolerance_ns``;
+a reference sample is used at most once (the closest wins).  Unsorted input is sorted; repeated
+stamps keep their first sample and are counted as duplicates.  :class:`Coverage` reports matched /
+unmatched counts for both sides.  No common stamp at all raises :class:`NavErrorsError`.  A
+non-finite input value gives NaN errors for that sample (excluded and counted downstream).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from gnss_ins_ekf import attitude as att
+from gnss_ins_ekf import earth, frames
+
+CHANNELS = ('N', 'E', 'D', 'vN', 'vE', 'vD', 'roll', 'pitch', 'yaw')
+UNITS = ('m', 'm', 'm', 'm/s', 'm/s', 'm/s', 'deg', 'deg', 'deg')
+LABELS = ('north position', 'east position', 'down position', 'north velocity', 'east velocity',
+          'down velocity', 'roll', 'pitch', 'yaw')
+GROUPS = {'position': (0, 1, 2), 'velocity': (3, 4, 5), 'attitude': (6, 7, 8)}
+
+
+class NavErrorsError(ValueError):
+    """Input that cannot be compared (one-line message for the user)."""
+
+
+@dataclasses.dataclass
+class Trajectory:
+    """Odometry samples (see the module docstring for frames and units)."""
+    stamp_ns: np.ndarray
+    position: np.ndarray
+    orientation: np.ndarray
+    velocity: np.ndarray
+    name: str = 'trajectory'
+
+    def __post_init__(self):
+        self.stamp_ns = np.asarray(self.stamp_ns)
+        n = self.stamp_ns.shape[0] if self.stamp_ns.ndim == 1 else -1
+        if self.stamp_ns.ndim != 1 or not np.issubdtype(self.stamp_ns.dtype, np.integer):
+            raise NavErrorsError(f'{self.name}: stamp_ns must be a 1-D integer array [ns], '
+                                 f'got {self.stamp_ns.dtype} {self.stamp_ns.shape}')
+        self.stamp_ns = self.stamp_ns.astype(np.int64)
+        for field, width in (('position', 3), ('orientation', 4), ('velocity', 3)):
+            a = np.asarray(getattr(self, field), dtype=np.float64)
+            if a.shape != (n, width):
+                raise NavErrorsError(f'{self.name}: {field} must have shape ({n}, {width}), got {a.shape}')
+            setattr(self, field, a)
+
+    def __len__(self):
+        return int(self.stamp_ns.shape[0])
+
+    def take(self, idx):
+        return Trajectory(self.stamp_ns[idx], self.position[idx], self.orientation[idx],
+                          self.velocity[idx], self.name)
+
+
+@dataclasses.dataclass
+class Coverage:
+    """What was compared: counts per side, the overlap, the tolerance."""
+    solution_samples: int
+    reference_samples: int
+    matched: int
+    solution_unmatched: int
+    reference_unmatched: int
+    solution_duplicates: int
+    reference_duplicates: int
+    tolerance_ns: int
+    first_ns: int | None
+    last_ns: int | None
+
+    def as_dict(self):
+        return dataclasses.asdict(self)
+
+    def line(self):
+        return (f'matched {self.matched} of {self.solution_samples} solution / '
+                f'{self.reference_samples} reference samples (unmatched: solution '
+                f'{self.solution_unmatched}, reference {self.reference_unmatched}; duplicates: '
+                f'{self.solution_duplicates} / {self.reference_duplicates})')
+
+
+@dataclasses.dataclass
+class ErrorSeries:
+    """Errors at the matched stamps: ``values`` (M, 9) in :data:`CHANNELS` order and :data:`UNITS`."""
+    stamp_ns: np.ndarray
+    values: np.ndarray
+    coverage: Coverage
+
+    def on_grid(self, rate):
+        """The series on the uniform grid ``t0 + k/rate``, gaps (unmatched stamps) as NaN rows.
+
+        Returns ``(values (K, 9), n_gap_rows)``.  A stamp off the grid by more than a quarter of a
+        sample interval raises :class:`NavErrorsError` (the ADEV needs a uniform rate).
+        """
+        if not (np.isfinite(rate) and rate > 0):
+            raise NavErrorsError(f'sample rate must be positive, got {rate!r}')
+        dt_ns = 1e9 / rate
+        rel = (self.stamp_ns - self.stamp_ns[0]).astype(np.float64)
+        k = np.round(rel / dt_ns).astype(np.int64)
+        off = np.abs(rel - k * dt_ns)
+        if off.max() > 0.25 * dt_ns:
+            i = int(np.argmax(off))
+            raise NavErrorsError(f'stamp {int(self.stamp_ns[i])} ns is {off[i] / 1e6:.3f} ms off the '
+                                 f'{rate:g} Hz grid started at {int(self.stamp_ns[0])} ns')
+        if np.any(np.diff(k) <= 0):
+            i = int(np.flatnonzero(np.diff(k) <= 0)[0]) + 1
+            raise NavErrorsError(f'stamps {int(self.stamp_ns[i - 1])} and {int(self.stamp_ns[i])} ns '
+                                 f'fall into the same {rate:g} Hz grid slot')
+        out = np.full((int(k[-1]) + 1, self.values.shape[1]), np.nan)
+        out[k] = self.values
+        return out, out.shape[0] - k.size
+
+
+def _sorted_unique(tr):
+    """Sort by stamp (stable), drop repeated stamps (keep the first); returns (traj, n_duplicates)."""
+    order = np.argsort(tr.stamp_ns, kind='stable')
+    s = tr.stamp_ns[order]
+    keep = np.ones(s.size, dtype=bool)
+    keep[1:] = s[1:] != s[:-1]
+    return tr.take(order[keep]), int(s.size - keep.sum())
+
+
+def match_stamps(sol_ns, ref_ns, tolerance_ns=0):
+    """Indices ``(i_sol, j_ref)`` of matched samples of two sorted, unique stamp arrays."""
+    if tolerance_ns < 0:
+        raise NavErrorsError(f'tolerance must be >= 0 ns, got {tolerance_ns}')
+    if ref_ns.size == 0 or sol_ns.size == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    j = np.searchsorted(ref_ns, sol_ns)
+    if tolerance_ns == 0:
+        jc = np.minimum(j, ref_ns.size - 1)
+        i = np.flatnonzero(ref_ns[jc] == sol_ns)
+        return i, jc[i]
+    lo = np.clip(j - 1, 0, ref_ns.size - 1)
+    hi = np.clip(j, 0, ref_ns.size - 1)
+    dlo = np.abs(sol_ns - ref_ns[lo])
+    dhi = np.abs(ref_ns[hi] - sol_ns)
+    jj = np.where(dhi < dlo, hi, lo)
+    d = np.minimum(dlo, dhi)
+    i = np.flatnonzero(d <= tolerance_ns)
+    jj, d = jj[i], d[i]
+    # one reference sample per solution sample: the closest wins (ties: the earlier solution sample)
+    order = np.lexsort((i, d, jj))
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = jj[order][1:] != jj[order][:-1]
+    sel = np.sort(order[first])
+    return i[sel], jj[sel]
+
+
+def _body_to_ref_ned(tr, c_ref_datum, orientation_frame):
+    """Attitude C_n(ref)<-b (M, 3, 3) and NED velocity in the reference point's frame (M, 3)."""
+    q_nb = frames.ros_to_q_nb(tr.orientation)  # body FRD w.r.t. the NED axes of the orientation frame
+    v_ned = frames.body_flu_velocity_to_ned(tr.velocity, q_nb)
+    c_nb = att.quat_to_dcm(q_nb)
+    if orientation_frame == 'map':
+        c_nb = c_ref_datum @ c_nb
+        v_ned = np.einsum('...ij,...j->...i', c_ref_datum, v_ned)
+    return c_nb, v_ned
+
+
+def compute_errors(solution, reference, datum, tolerance_ns=0, orientation_frame='map'):
+    """Errors of ``solution`` against ``reference`` (:class:`Trajectory` each); ``datum`` = origin of
+    ``map`` ``(lat, lon [rad], h [m])``.
+
+    ``orientation_frame='map'`` (the contract, REP-105) takes the orientation w.r.t. the ENU axes of
+    ``map``; ``'local'`` takes it w.r.t. the local ENU axes at each sample's own position (what a
+    producer that converts a local-level ``q_nb`` with ``frames.q_nb_to_ros`` alone delivers).
+    """
+    if orientation_frame not in ('map', 'local'):
+        raise NavErrorsError(f"orientation_frame must be 'map' or 'local', got {orientation_frame!r}")
+    sol, dup_s = _sorted_unique(solution)
+    ref, dup_r = _sorted_unique(reference)
+    i, j = match_stamps(sol.stamp_ns, ref.stamp_ns, int(tolerance_ns))
+    cov = Coverage(len(solution), len(reference), int(i.size), len(sol) - int(i.size),
+                   len(ref) - int(i.size), dup_s, dup_r, int(tolerance_ns),
+                   int(sol.stamp_ns[i[0]]) if i.size else None,
+                   int(sol.stamp_ns[i[-1]]) if i.size else None)
+    if i.size == 0:
+        span = (lambda t: f'{t.stamp_ns[0]}..{t.stamp_ns[-1]} ns' if len(t) else 'empty')
+        raise NavErrorsError(f'no common stamps between {solution.name} ({len(sol)} samples, {span(sol)}) '
+                             f'and {reference.name} ({len(ref)} samples, {span(ref)}) within '
+                             f'{int(tolerance_ns)} ns')
+    s, r = sol.take(i), ref.take(j)
+    lat0, lon0, _h0 = datum
+    lat_r, lon_r, _h_r = frames.map_to_geodetic(r.position, datum)
+    # C_n(ref) <- n(datum) = C_ne(ref) C_ne(datum)^T
+    c_ref_datum = earth.dcm_ecef_to_ned(lat_r, lon_r) @ earth.dcm_ecef_to_ned(lat0, lon0).T
+    dpos = np.einsum('...ij,...j->...i', c_ref_datum, frames.enu_to_ned(s.position - r.position))
+    c_s, v_s = _body_to_ref_ned(s, c_ref_datum, orientation_frame)
+    c_r, v_r = _body_to_ref_ned(r, c_ref_datum, orientation_frame)
+    datt = att.euler_difference(att.dcm_to_euler(c_s), att.dcm_to_euler(c_r))
+    values = np.concatenate([dpos, v_s - v_r, np.degrees(datt)], axis=1)
+    return ErrorSeries(s.stamp_ns, values, cov)
+
+
+def rmse(values):
+    """Eq. (1) per channel over the finite samples; returns ``(rmse (C,), n_used (C,))``."""
+    v = np.asarray(values, dtype=np.float64)
+    ok = np.isfinite(v)
+    n = ok.sum(axis=0)
+    sq = np.where(ok, v, 0.0) ** 2
+    with np.errstate(invalid='ignore', divide='ignore'):
+        r = np.sqrt(sq.sum(axis=0) / n)
+    return np.where(n > 0, r, np.nan), n
