@@ -1,0 +1,488 @@
+"""Shared ROS 2 helpers of every relacc node (the only module of gnss_ins_ekf importing rclpy).
+
+Delivery contract (docs/conventions.md, ../shared/design/interfaces.md):
+
+- data topics RELIABLE + KEEP_ALL at both ends (``DATA_QOS``); a producer waits for its
+  subscribers (``wait_for_subscribers``) and for all acknowledgements before it exits;
+- end of stream: after the last message on ``T`` the producer publishes on ``T/eos`` a
+  ``std_msgs/UInt64`` holding the number of messages sent on ``T`` (``LATCHED_QOS``:
+  RELIABLE, TRANSIENT_LOCAL, KEEP_LAST 1).  ``StreamPublisher`` does both sides of that for a
+  producer; ``EosTracker`` is the consumer side (acts only once that many messages arrived);
+- ``/datum``: sensor_msgs/NavSatFix on ``LATCHED_QOS``, origin of the ENU frame ``map``;
+- counts: ``Counts`` keeps received = processed + rejected (with reasons) per topic;
+- ``run_node``: ``main(args)`` boiler-plate with ``--help``, one-line error exits and a clean
+  Ctrl-C (exit 130, no traceback).
+
+Topic names are always the *resolved* names (after ``--ros-args -r`` remapping), so the eos topic
+follows a remapped data topic: ``-r /imu/reference:=/x`` gives ``/x`` and ``/x/eos``.
+"""
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+import time
+from collections import defaultdict
+from typing import Any, Callable, Iterable, Sequence
+
+import rclpy
+from rclpy.duration import Duration
+from rclpy.qos import (
+    DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data,
+)
+
+__all__ = [
+    'DATA_QOS', 'LATCHED_QOS', 'SENSOR_QOS', 'CLOCK_QOS', 'EOS_SUFFIX', 'DATUM_TOPIC',
+    'NodeError', 'eos_topic', 'data_qos', 'message_class', 'StreamPublisher', 'EosTracker',
+    'wait_for_subscribers', 'Counts', 'run_node', 'ros_args_split', 'make_executor', 'spin_until',
+    'ns_to_stamp', 'stamp_to_ns', 'make_datum_msg', 'datum_from_msg', 'declare_parameters',
+]
+
+#: every data topic: lossless, ordered (a fast publisher is throttled to the slowest subscriber)
+DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+#: latched one-shot topics: ``T/eos``, ``/datum``, run summaries; late joiners get the last value
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: live robot sensors (BEST_EFFORT, lossy): only as an option for live input, never for experiments
+SENSOR_QOS = qos_profile_sensor_data
+#: /clock publisher (compatible with the BEST_EFFORT depth-1 subscription of use_sim_time nodes)
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+EOS_SUFFIX = '/eos'
+DATUM_TOPIC = '/datum'
+
+
+class NodeError(Exception):
+    """Fatal node error; ``run_node`` prints its one-line message and exits with ``code``."""
+
+    def __init__(self, message: str, code: int = 1):
+        super().__init__(' '.join(str(message).split()))
+        self.code = code
+
+
+def data_qos(sensor_data: bool = False) -> QoSProfile:
+    """QoS of a data topic: ``DATA_QOS``, or ``SENSOR_QOS`` for live best-effort sensors."""
+    return SENSOR_QOS if sensor_data else DATA_QOS
+
+
+def eos_topic(topic: str) -> str:
+    """End-of-stream topic of a (resolved) data topic."""
+    return topic.rstrip('/') + EOS_SUFFIX
+
+
+def message_class(msgtype: str):
+    """Python message class of ``'pkg/msg/Type'`` (also accepts ``'pkg/Type'``)."""
+    parts = msgtype.split('/')
+    if len(parts) == 2:
+        parts = [parts[0], 'msg', parts[1]]
+    if len(parts) != 3 or not all(parts):
+        raise NodeError(f'invalid message type name {msgtype!r}')
+    try:
+        return getattr(importlib.import_module(f'{parts[0]}.{parts[1]}'), parts[2])
+    except (ImportError, AttributeError):
+        raise NodeError(f'message type {msgtype} is not available in this ROS installation') from None
+
+
+def ns_to_stamp(t_ns: int):
+    """builtin_interfaces/Time from integer nanoseconds."""
+    from builtin_interfaces.msg import Time
+    sec, nsec = divmod(int(t_ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nsec)
+
+
+def stamp_to_ns(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def make_datum_msg(lat_deg: float, lon_deg: float, h_m: float, stamp_ns: int = 0,
+                   frame_id: str = 'map'):
+    """The ``/datum`` message: NavSatFix at the origin of ``map`` (status FIX, covariance unknown)."""
+    from sensor_msgs.msg import NavSatFix, NavSatStatus
+    msg = NavSatFix()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = frame_id
+    msg.status.status = NavSatStatus.STATUS_FIX
+    msg.status.service = NavSatStatus.SERVICE_GPS
+    msg.latitude, msg.longitude, msg.altitude = float(lat_deg), float(lon_deg), float(h_m)
+    msg.position_covariance_type = NavSatFix.COVARIANCE_TYPE_UNKNOWN
+    return msg
+
+
+def datum_from_msg(msg) -> tuple[float, float, float]:
+    """(lat deg, lon deg, h m) of a ``/datum`` NavSatFix."""
+    return float(msg.latitude), float(msg.longitude), float(msg.altitude)
+
+
+# ---------------------------------------------------------------------------------------------
+# producer side
+
+
+class StreamPublisher:
+    """A data publisher that counts what it sends and ends its stream with ``T/eos``.
+
+    ``publish`` accepts a message or its raw serialized ``bytes`` (published without decoding).
+    ``finish`` publishes the count on ``T/eos`` and waits until every subscriber acknowledged.
+    """
+
+    def __init__(self, node, msg_type, topic: str, qos: QoSProfile = DATA_QOS, min_subscribers: int = 1):
+        self.node = node
+        self.pub = node.create_publisher(msg_type, topic, qos)
+        self.topic = self.pub.topic_name          # resolved (remapped) name
+        self.min_subscribers = int(min_subscribers)
+        self.count = 0
+        self._eos = None
+        self.finished = False
+
+    def publish(self, msg) -> None:
+        self.pub.publish(msg)
+        self.count += 1
+
+    def subscription_count(self) -> int:
+        return self.pub.get_subscription_count()
+
+    def _eos_pub(self):
+        if self._eos is None:
+            from std_msgs.msg import UInt64
+            self._eos = self.node.create_publisher(UInt64, eos_topic(self.topic), LATCHED_QOS)
+        return self._eos
+
+    def announce_end(self) -> None:
+        """Publish the end-of-stream marker (count sent so far); latched for late joiners."""
+        from std_msgs.msg import UInt64
+        self._eos_pub().publish(UInt64(data=self.count))
+        self.finished = True
+
+    def wait_acked(self, timeout_s: float | None = None) -> bool:
+        """Wait for all acknowledgements of data and eos (``None`` = forever)."""
+        d = Duration(seconds=-1) if timeout_s is None else Duration(nanoseconds=int(timeout_s * 1e9))
+        ok = self.pub.wait_for_all_acked(d)
+        if self._eos is not None:
+            ok = self._eos.wait_for_all_acked(d) and ok
+        return ok
+
+    def finish(self, timeout_s: float | None = None) -> bool:
+        self.announce_end()
+        return self.wait_acked(timeout_s)
+
+
+def wait_for_subscribers(node, publishers: Iterable[StreamPublisher], timeout_s: float = 0.0,
+                         log_period_s: float = 5.0, poll_s: float = 0.05) -> float:
+    """Block until each publisher has ``min_subscribers`` matched subscriptions.
+
+    Publishers with ``min_subscribers <= 0`` are not waited for.  Logs what it waits for (at
+    once, then every ``log_period_s``).  ``timeout_s`` 0 = forever; on timeout raises NodeError
+    naming the topics still missing subscribers.  Returns the time waited [s].
+    """
+    pubs = [p for p in publishers if p.min_subscribers > 0]
+    t0 = time.monotonic()
+    next_log = t0
+    while True:
+        missing = [p for p in pubs if p.subscription_count() < p.min_subscribers]
+        if not missing:
+            return time.monotonic() - t0
+        now = time.monotonic()
+        what = ', '.join(f'{p.topic} ({p.subscription_count()}/{p.min_subscribers})' for p in missing)
+        if timeout_s and now - t0 >= timeout_s:
+            raise NodeError(f'timed out after {timeout_s:g} s waiting for subscribers on {what}')
+        if now >= next_log:
+            node.get_logger().info(f'waiting for subscribers: {what}')
+            next_log = now + log_period_s
+        time.sleep(poll_s)
+
+
+# ---------------------------------------------------------------------------------------------
+# consumer side
+
+
+class EosTracker:
+    """Consumer side of the end-of-stream protocol.
+
+    ``track(sub_or_topic)`` subscribes to ``<resolved topic>/eos``; call ``received(topic)`` for
+    each data message (or let ``wrap`` do it).  A topic is complete once its eos arrived and at
+    least that many messages were received; ``on_complete(topic)`` is called once, then.
+    Needs the node to be spun (eos arrives through a subscription).
+    """
+
+    def __init__(self, node, on_complete: Callable[[str], None] | None = None):
+        self.node = node
+        self.on_complete = on_complete
+        self._received: dict[str, int] = {}
+        self._announced: dict[str, int] = {}
+        self._done: set[str] = set()
+        self._subs = {}
+
+    def _name(self, sub_or_topic) -> str:
+        if isinstance(sub_or_topic, str):
+            return self.node.resolve_topic_name(sub_or_topic)
+        return sub_or_topic.topic_name
+
+    def track(self, sub_or_topic) -> str:
+        """Start tracking a data topic (a Subscription, or a topic name); returns the resolved name."""
+        from std_msgs.msg import UInt64
+        name = self._name(sub_or_topic)
+        if name in self._subs:
+            return name
+        self._received.setdefault(name, 0)
+        self._subs[name] = self.node.create_subscription(
+            UInt64, eos_topic(name), lambda m, n=name: self._on_eos(n, m.data), LATCHED_QOS)
+        return name
+
+    def wrap(self, topic: str, callback: Callable[[Any], None]) -> Callable[[Any], None]:
+        """A subscription callback that counts the message, calls ``callback``, checks completion."""
+        name = self._name(topic)
+
+        def cb(msg):
+            self._received[name] += 1
+            callback(msg)
+            self._check(name)
+        return cb
+
+    def received(self, topic: str, n: int = 1) -> None:
+        name = topic if topic in self._received else self._name(topic)
+        self._received[name] = self._received.get(name, 0) + n
+        self._check(name)
+
+    def _on_eos(self, name: str, count: int) -> None:
+        if name in self._announced and self._announced[name] != count:
+            self.node.get_logger().warning(
+                f'{eos_topic(name)}: end-of-stream count changed {self._announced[name]} -> {count}')
+        self._announced[name] = int(count)
+        self._check(name)
+
+    def _check(self, name: str) -> None:
+        if name in self._done:
+            return
+        if self.is_complete(name):
+            self._done.add(name)
+            if self.on_complete is not None:
+                self.on_complete(name)
+
+    def count(self, topic: str) -> int:
+        return self._received.get(topic if topic in self._received else self._name(topic), 0)
+
+    def announced(self, topic: str) -> int | None:
+        return self._announced.get(topic if topic in self._received else self._name(topic))
+
+    def is_complete(self, topic: str) -> bool:
+        name = topic if topic in self._received else self._name(topic)
+        a = self._announced.get(name)
+        return a is not None and self._received.get(name, 0) >= a
+
+    def all_complete(self) -> bool:
+        return bool(self._received) and all(self.is_complete(t) for t in self._received)
+
+    def pending(self) -> str:
+        """Human description of the incomplete topics (for progress logs)."""
+        out = []
+        for t in sorted(self._received):
+            if not self.is_complete(t):
+                a = self._announced.get(t)
+                out.append(f'{t} {self._received[t]}/{"?" if a is None else a}')
+        return ', '.join(out)
+
+    def topics(self) -> list[str]:
+        return sorted(self._received)
+
+
+# ---------------------------------------------------------------------------------------------
+# counts
+
+
+class Counts:
+    """Per-topic counts: received = processed + rejected (rejections carry a reason).
+
+    Producers reading a source use ``received`` for what they read and ``processed`` for what they
+    sent.  ``summary()`` is the one-line end-of-run report; ``as_dict()`` goes into summary files.
+    """
+
+    def __init__(self):
+        self._recv: dict[str, int] = defaultdict(int)
+        self._proc: dict[str, int] = defaultdict(int)
+        self._rej: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
+        self.skipped: dict[str, int] = defaultdict(int)   # not part of the run (e.g. unmapped topics)
+
+    def received(self, topic: str, n: int = 1) -> None:
+        self._recv[topic] += n
+
+    def processed(self, topic: str, n: int = 1) -> None:
+        self._proc[topic] += n
+
+    def rejected(self, topic: str, reason: str, n: int = 1) -> None:
+        self._rej[topic][reason] += n
+
+    def skip(self, topic: str, n: int = 1) -> None:
+        self.skipped[topic] += n
+
+    def topics(self) -> list[str]:
+        return sorted(set(self._recv) | set(self._proc) | set(self._rej))
+
+    def n_received(self, topic: str) -> int:
+        return self._recv.get(topic, 0)
+
+    def n_processed(self, topic: str) -> int:
+        return self._proc.get(topic, 0)
+
+    def n_rejected(self, topic: str) -> int:
+        return sum(self._rej.get(topic, {}).values())
+
+    def inconsistent(self) -> list[str]:
+        """Topics where received != processed + rejected (empty when the books balance)."""
+        return [t for t in self.topics()
+                if self.n_received(t) != self.n_processed(t) + self.n_rejected(t)]
+
+    def as_dict(self) -> dict:
+        return {
+            'topics': {t: {'received': self.n_received(t), 'processed': self.n_processed(t),
+                           'rejected': self.n_rejected(t),
+                           'rejected_by_reason': dict(self._rej.get(t, {}))} for t in self.topics()},
+            'skipped': dict(self.skipped),
+        }
+
+    def summary(self, received: str = 'received', processed: str = 'processed') -> str:
+        parts = []
+        for t in self.topics():
+            s = f'{t}: {received} {self.n_received(t)}, {processed} {self.n_processed(t)}'
+            if self.n_rejected(t):
+                why = ', '.join(f'{r} {n}' for r, n in sorted(self._rej[t].items()))
+                s += f', rejected {self.n_rejected(t)} ({why})'
+            else:
+                s += ', rejected 0'
+            parts.append(s)
+        if self.skipped:
+            parts.append('skipped ' + ', '.join(f'{t} {n}' for t, n in sorted(self.skipped.items())))
+        return '; '.join(parts)
+
+
+# ---------------------------------------------------------------------------------------------
+# node running
+
+
+def ros_args_split(argv: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Split argv (without argv[0]) into (non-ROS args, ROS args incl. ``--ros-args`` blocks)."""
+    user, ros = [], []
+    in_ros = False
+    for a in argv:
+        if a == '--ros-args':
+            in_ros = True
+            ros.append(a)
+        elif a == '--' and in_ros:
+            in_ros = False
+            ros.append(a)
+        elif in_ros:
+            ros.append(a)
+        else:
+            user.append(a)
+    return user, ros
+
+
+def _sigterm_to_interrupt(signum, frame):  # noqa: ARG001
+    raise KeyboardInterrupt
+
+
+def run_node(name: str, body: Callable[[], int | None], args: Sequence[str] | None = None,
+             usage: str | None = None, errors: tuple[type[BaseException], ...] = ()) -> int:
+    """Run ``body()`` inside rclpy with the project's exit conventions; returns the exit code.
+
+    - ``--help``/``-h`` (outside ``--ros-args``) prints ``usage`` and returns 0 without starting ROS;
+    - ``NodeError``, and the exception classes in ``errors`` (e.g. ``BagError``), print
+      ``<name>: error: <one-line message>`` on stderr and return 1 (NodeError: its ``code``);
+    - Ctrl-C / SIGTERM prints ``<name>: interrupted`` and returns 130, no traceback;
+    - anything else is a bug: the traceback is kept.
+    """
+    argv = list(sys.argv[1:] if args is None else args)
+    user, _ros = ros_args_split(argv)
+    if '-h' in user or '--help' in user:
+        print(usage or f'usage: {name} [--ros-args -p NAME:=VALUE ... | --params-file FILE]')
+        return 0
+    if user:
+        print(f'{name}: error: unexpected arguments {user} (parameters go after --ros-args -p)',
+              file=sys.stderr)
+        return 2
+    old_term = signal.signal(signal.SIGTERM, _sigterm_to_interrupt)
+    try:
+        rclpy.init(args=[name] + argv)
+    except Exception as err:  # bad --ros-args
+        print(f'{name}: error: {" ".join(str(err).split())}', file=sys.stderr)
+        signal.signal(signal.SIGTERM, old_term)
+        return 2
+    code = 0
+    try:
+        rc = body()
+        code = 0 if rc is None else int(rc)
+    except NodeError as err:
+        print(f'{name}: error: {err}', file=sys.stderr)
+        code = err.code
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        print(f'{name}: interrupted', file=sys.stderr)
+        code = 130
+    except Exception as err:
+        if isinstance(err, errors):
+            print(f'{name}: error: {" ".join(str(err).split())}', file=sys.stderr)
+            code = 1
+        elif not rclpy.ok():   # context shut down by a signal during a ROS call
+            print(f'{name}: interrupted', file=sys.stderr)
+            code = 130
+        else:
+            raise
+    finally:
+        try:
+            rclpy.try_shutdown()
+        except Exception:  # noqa: BLE001
+            pass
+        signal.signal(signal.SIGTERM, old_term)
+    return code
+
+
+def make_executor():
+    """The fast executor for lossless high-rate topics (``rclpy.experimental.EventsExecutor``)."""
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor()
+
+
+def spin_until(node, done: Callable[[], bool], executor=None, timeout_s: float | None = None,
+               period_s: float = 0.2, on_tick: Callable[[], None] | None = None) -> bool:
+    """Spin ``node`` until ``done()``; ``on_tick`` runs between spins.  Returns done()."""
+    ex = executor or make_executor()
+    if executor is None:
+        ex.add_node(node)
+    t0 = time.monotonic()
+    try:
+        while not done():
+            if timeout_s is not None and time.monotonic() - t0 > timeout_s:
+                break
+            ex.spin_once(timeout_sec=period_s)
+            if on_tick is not None:
+                on_tick()
+        return done()
+    finally:
+        if executor is None:
+            ex.remove_node(node)
+            ex.shutdown()
+
+
+def declare_parameters(node, spec: dict[str, tuple[Any, str]]) -> dict[str, Any]:
+    """Declare parameters ``{name: (default, description)}`` and return their values.
+
+    A default of ``None`` declares a dynamically typed parameter (read as whatever was given,
+    ``None`` when unset).  Errors in given values raise NodeError naming the parameter.
+    """
+    from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.exceptions import InvalidParameterTypeException, ParameterUninitializedException
+    out = {}
+    for pname, (default, desc) in spec.items():
+        try:
+            if default is None:
+                node.declare_parameter(pname, None,
+                                       ParameterDescriptor(description=desc, dynamic_typing=True))
+                value = node.get_parameter(pname).value
+            else:
+                node.declare_parameter(pname, default, ParameterDescriptor(description=desc))
+                value = node.get_parameter(pname).value
+        except InvalidParameterTypeException as err:
+            raise NodeError(f'parameter {pname}: {" ".join(str(err).split())}') from None
+        except ParameterUninitializedException:
+            value = None
+        out[pname] = value
+    return out

@@ -1,0 +1,944 @@
+"""Bag I/O of the project: read ROS 2 / ROS 1 bags, write ROS 2 MCAP (or sqlite3) bags.
+
+Pure Python on top of ``rosbags`` (no rclpy).  Every other part of the project (player, base-bag
+maker, analyzer recorder, experiment) reads and writes bags through this module.
+
+Reading
+-------
+``open_bag(path)`` / ``BagReader(path)`` accepts
+
+- a ROS 2 bag directory (``metadata.yaml`` + MCAP or sqlite3 storage, optionally several files),
+- a bare ``.mcap`` file (ROS 2 profile) or a bare ``.db3`` file,
+- a ROS 1 ``.bag`` file: messages are converted to CDR on the fly (rosbags' ros1->cdr conversion
+  against the ROS 2 Jazzy type definitions; a ROS 1 type whose field layout differs from the Jazzy
+  type of the same name is refused with a clear message).
+
+``reader.messages(topics, start_ns, stop_ns)`` yields ``(topic, msgtype, log_time_ns, raw_cdr)``
+in log-time order (ties keep storage order).  ``raw_cdr`` is ``bytes`` and can be published as-is.
+``reader.decode(msgtype, raw)`` deserializes on demand (rosbags typestore, ROS 2 Jazzy types plus
+any custom types embedded in the bag).
+
+A truncated MCAP file (no footer/summary, e.g. a recorder that died) is read by a recovery scan:
+everything up to the last complete record is returned (also the complete records of a partially
+written uncompressed chunk); ``reader.truncation`` tells how many bytes were unreadable and, when a
+``metadata.yaml`` gives the expected counts, how many messages were lost.
+
+Writing
+-------
+``BagWriter(path, storage='mcap')`` writes a ROS 2 bag directory as ``ros2 bag record`` does
+(``metadata.yaml`` + ``<name>.mcap``).  ``write(topic, t_ns, msg)`` takes raw CDR bytes, a rosbags
+message object or a plain ``dict`` (missing fields are zero / empty; see ``make_message``).
+
+Every failure raises ``BagError`` whose one-line message names the file (and topic / index).
+"""
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import math
+import mmap
+import os
+import struct
+from pathlib import Path
+from typing import Any, Iterable, Iterator
+
+import numpy as np
+
+__all__ = [
+    'BagError', 'TopicInfo', 'Truncation', 'TopicStats', 'BagReader', 'BagWriter', 'open_bag',
+    'jazzy_typestore', 'make_message', 'stamp_reader', 'bag_stats', 'IMU', 'NAVSATFIX', 'ODOMETRY',
+]
+
+IMU = 'sensor_msgs/msg/Imu'
+NAVSATFIX = 'sensor_msgs/msg/NavSatFix'
+ODOMETRY = 'nav_msgs/msg/Odometry'
+HEADER = 'std_msgs/msg/Header'
+
+MCAP_MAGIC = b'\x89MCAP0\r\n'
+ROS1_MAGIC = b'#ROSBAG V2.0\n'
+SQLITE_MAGIC = b'SQLite format 3\x00'
+
+
+class BagError(Exception):
+    """Any failure of bag I/O.  ``str(err)`` is one line naming the file (and topic/index)."""
+
+
+def _one_line(text: Any) -> str:
+    return ' '.join(str(text).split())
+
+
+def jazzy_typestore():
+    """A fresh rosbags typestore with the ROS 2 Jazzy message types."""
+    from rosbags.typesys import Stores, get_typestore
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+# ---------------------------------------------------------------------------------------------
+# small helpers on types
+
+
+def _first_field_is_header(typestore, msgtype: str) -> bool:
+    fdefs = typestore.fielddefs.get(msgtype)
+    if not fdefs or not fdefs[1]:
+        return False
+    _name, (_nodetype, desc) = fdefs[1][0]
+    return desc == HEADER
+
+
+def stamp_reader(typestore, msgtype: str):
+    """Fast ``header.stamp`` in ns from raw CDR for types whose first field is a Header, else None.
+
+    CDR: 4-byte encapsulation header, then ``int32 sec, uint32 nanosec`` at offset 4.
+    """
+    if not _first_field_is_header(typestore, msgtype):
+        return None
+    le = struct.Struct('<iI').unpack_from
+    be = struct.Struct('>iI').unpack_from
+
+    def read(raw) -> int:
+        sec, nsec = (le if raw[1] & 1 else be)(raw, 4)
+        return sec * 1_000_000_000 + nsec
+    return read
+
+
+def _base_default(typ: str):
+    if typ == 'string':
+        return ''
+    if typ == 'bool':
+        return False
+    if typ.startswith('float'):
+        return 0.0
+    return 0
+
+
+_NP_DTYPES = {
+    'bool': np.bool_, 'byte': np.uint8, 'char': np.uint8, 'int8': np.int8, 'uint8': np.uint8,
+    'int16': np.int16, 'uint16': np.uint16, 'int32': np.int32, 'uint32': np.uint32,
+    'int64': np.int64, 'uint64': np.uint64, 'float32': np.float32, 'float64': np.float64,
+}
+
+
+def make_message(typestore, msgtype: str, fields: dict | None = None):
+    """Build a rosbags message object of ``msgtype`` from a (nested) dict; missing fields default.
+
+    Numeric arrays accept lists or numpy arrays; nested messages accept dicts or message objects.
+    ``header.stamp`` may also be given as an int (ns).
+    """
+    fdefs = typestore.fielddefs.get(msgtype)
+    if fdefs is None:
+        raise BagError(f'unknown message type {msgtype!r} (not in the typestore)')
+    fields = dict(fields or {})
+    cls = typestore.types[msgtype]
+    kwargs = {}
+    for name, (nodetype, desc) in fdefs[1]:
+        given = fields.pop(name, None)
+        kwargs[name] = _make_field(typestore, nodetype, desc, given, f'{msgtype}.{name}')
+    if fields:
+        raise BagError(f'{msgtype}: unknown field(s) {sorted(fields)}')
+    return cls(**kwargs)
+
+
+def _make_field(typestore, nodetype, desc, given, where):
+    nt = int(nodetype)
+    if nt == 1:  # BASE
+        typ = desc[0]
+        return _base_default(typ) if given is None else given
+    if nt == 2:  # NAME (nested message)
+        if desc == 'builtin_interfaces/msg/Time' and isinstance(given, (int, np.integer)):
+            given = {'sec': int(given) // 1_000_000_000, 'nanosec': int(given) % 1_000_000_000}
+        if given is None or isinstance(given, dict):
+            return make_message(typestore, desc, given)
+        return given
+    # ARRAY (3) or SEQUENCE (4)
+    (subnt, subdesc), length = desc
+    subnt = int(subnt)
+    if subnt == 1 and subdesc[0] in _NP_DTYPES:
+        dtype = _NP_DTYPES[subdesc[0]]
+        if given is None:
+            arr = np.zeros(length if nt == 3 else 0, dtype=dtype)
+        else:
+            arr = np.asarray(given, dtype=dtype)
+        if nt == 3 and arr.shape != (length,):
+            raise BagError(f'{where}: expected {length} elements, got {arr.size}')
+        return arr
+    if given is None:
+        if nt == 3:
+            return [_make_field(typestore, subnt, subdesc, None, where) for _ in range(length)]
+        return []
+    return [_make_field(typestore, subnt, subdesc, g, where) for g in given]
+
+
+def _layout(stores, name, seen=frozenset()) -> Any:
+    """Comparable field layout of a type, recursively (Header compared without ROS 1 ``seq``).
+
+    ``stores``: fielddefs dicts searched in order (the first that defines a type wins).
+    """
+    if name in seen:
+        return name
+    fdefs = next((s[name] for s in stores if name in s), None)
+    if fdefs is None:
+        return ('?', name)
+    out = []
+    for fname, (nt, desc) in fdefs[1]:
+        if name == HEADER and fname == 'seq':
+            continue
+        out.append((fname.lower(), _desc_layout(stores, int(nt), desc, seen | {name})))
+    return tuple(out)
+
+
+def _desc_layout(stores, nt, desc, seen):
+    if nt == 1:
+        return ('base', desc[0], desc[1])
+    if nt == 2:
+        return _layout(stores, desc, seen)
+    (subnt, subdesc), length = desc
+    return ('arr' if nt == 3 else 'seq', length, _desc_layout(stores, int(subnt), subdesc, seen))
+
+
+# ---------------------------------------------------------------------------------------------
+# data classes
+
+
+@dataclasses.dataclass
+class TopicInfo:
+    """A topic of a bag: name, type, message count (as stored in the bag's index/metadata)."""
+    topic: str
+    msgtype: str
+    count: int
+    known: bool = True          # type is known to the typestore (decodable / publishable)
+    note: str = ''              # why not, when not
+
+
+@dataclasses.dataclass
+class Truncation:
+    """What a recovery scan of a damaged MCAP file could not read."""
+    file: str
+    file_bytes: int
+    readable_bytes: int
+    messages_read: int
+    messages_expected: int | None = None   # from metadata.yaml when there is one
+
+    @property
+    def bytes_lost(self) -> int:
+        return self.file_bytes - self.readable_bytes
+
+    @property
+    def messages_lost(self) -> int | None:
+        if self.messages_expected is None:
+            return None
+        return max(self.messages_expected - self.messages_read, 0)
+
+    def describe(self) -> str:
+        lost = (f'{self.messages_lost} of {self.messages_expected} messages lost'
+                if self.messages_expected is not None else
+                'number of lost messages unknown (summary missing, no metadata.yaml)')
+        return (f'{self.file}: truncated MCAP (no valid footer/summary): read {self.messages_read} '
+                f'messages from the first {self.readable_bytes} of {self.file_bytes} bytes; '
+                f'{self.bytes_lost} trailing bytes unreadable; {lost}')
+
+
+# ---------------------------------------------------------------------------------------------
+# recovery scan of a truncated MCAP file
+
+
+_U16 = struct.Struct('<H').unpack_from
+_U32 = struct.Struct('<I').unpack_from
+_U64 = struct.Struct('<Q').unpack_from
+_REC = struct.Struct('<BQ').unpack_from            # opcode, length
+_MSG = struct.Struct('<HIQQ').unpack_from          # channel, sequence, log_time, publish_time
+_CHUNK = struct.Struct('<QQQI').unpack_from        # start, end, uncompressed size, crc
+
+
+def _decompress(where: str, data, compression: str, size: int) -> bytes:
+    if compression == '':
+        return bytes(data)
+    if compression == 'zstd':
+        try:
+            from compression import zstd  # type: ignore[import-not-found]  (Python >= 3.14)
+        except ImportError:
+            from backports import zstd  # type: ignore[import-not-found,no-redef]
+        return zstd.decompress(bytes(data))
+    if compression == 'lz4':
+        from lz4.frame import decompress  # type: ignore[import-untyped]
+        return decompress(bytes(data))
+    raise BagError(f'{where}: unsupported MCAP chunk compression {compression!r}')
+
+
+class _McapRecovery:
+    """Scans an MCAP file record by record without needing its summary or footer.
+
+    Opening scans the whole file once (channels, counts, readable extent); ``messages`` scans it
+    again and yields in log-time order (per-segment sort, lazy merge across segments).
+    """
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.channels: dict[int, tuple[str, str]] = {}     # id -> (topic, msgtype)
+        self.msgdefs: dict[str, tuple[str, str]] = {}       # msgtype -> (encoding, text)
+        self.counts: dict[int, int] = {}
+        self.start = None
+        self.end = None
+        self.segments: list[tuple] = []   # ('chunk', rec_start, avail_end) or ('top', [(t, off, len, ch)])
+        self.size = path.stat().st_size
+        self.readable = 0
+        self.complete = False
+        with path.open('rb') as f:
+            if self.size < len(MCAP_MAGIC) or f.read(8) != MCAP_MAGIC:
+                raise BagError(f'{path}: not an MCAP file (bad magic)')
+            mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        try:
+            self._scan(mm)
+        finally:
+            mm.close()
+
+    def _note_msg(self, ch: int, t: int):
+        self.counts[ch] = self.counts.get(ch, 0) + 1
+        if self.start is None or t < self.start:
+            self.start = t
+        if self.end is None or t > self.end:
+            self.end = t
+
+    def _inner(self, buf, pos: int, end: int, emit) -> int:
+        """Parse records of buf[pos:end]; return the end of the last complete record."""
+        while pos + 9 <= end:
+            op, length = _REC(buf, pos)
+            body = pos + 9
+            if body + length > end:
+                break
+            self._record(buf, op, body, length, emit)
+            pos = body + length
+        return pos
+
+    def _record(self, buf, op, body, length, emit):
+        if op == 0x03:          # schema
+            sid, = _U16(buf, body)
+            p = body + 2
+            n, = _U32(buf, p); name = bytes(buf[p + 4:p + 4 + n]).decode(); p += 4 + n
+            n, = _U32(buf, p); enc = bytes(buf[p + 4:p + 4 + n]).decode(); p += 4 + n
+            n, = _U32(buf, p); data = bytes(buf[p + 4:p + 4 + n]).decode(errors='replace')
+            self._schemas[sid] = name
+            self.msgdefs.setdefault(name, (enc, data))
+        elif op == 0x04:        # channel
+            cid, sid = struct.unpack_from('<HH', buf, body)
+            p = body + 4
+            n, = _U32(buf, p); topic = bytes(buf[p + 4:p + 4 + n]).decode()
+            self.channels[cid] = (topic, self._schemas.get(sid, ''))
+        elif op == 0x05:        # message
+            ch, _seq, t, _pt = _MSG(buf, body)
+            emit(t, body + 22, length - 22, ch)
+
+    def _scan(self, mm):
+        self._schemas: dict[int, str] = {}
+        pos = 8
+        size = len(mm)
+        top: list = []
+        while pos + 9 <= size:
+            op, length = _REC(mm, pos)
+            body = pos + 9
+            if op == 0x02:      # footer: file is complete up to here
+                self.complete = body + length + 8 <= size
+                pos = min(body + length + 8, size) if self.complete else pos
+                break
+            if op == 0x06:      # chunk
+                if top:
+                    self.segments.append(('top', top))
+                    top = []
+                if body + 40 > size:
+                    break
+                _s, _e, usize, _crc = _CHUNK(mm, body)
+                n, = _U32(mm, body + 28)
+                comp = bytes(mm[body + 32:body + 32 + n]).decode()
+                rlen, = _U64(mm, body + 32 + n)
+                rstart = body + 32 + n + 8
+                full = body + length <= size and rstart + rlen <= size
+                if full:
+                    data = _decompress(str(self.path), mm[rstart:rstart + rlen], comp, usize)
+                    self._inner(data, 0, len(data), lambda t, o, ln, ch: self._note_msg(ch, t))
+                    self.segments.append(('chunk', pos, None))
+                    pos = body + length
+                    continue
+                if comp == '':  # partially written uncompressed chunk: take its complete records
+                    data = mm[rstart:size]
+                    done = self._inner(data, 0, len(data), lambda t, o, ln, ch: self._note_msg(ch, t))
+                    if done:
+                        self.segments.append(('chunk', pos, rstart + done))
+                        pos = rstart + done
+                break
+            if body + length > size:
+                break
+            if op == 0x05:
+                self._record(mm, op, body, length,
+                             lambda t, o, ln, ch: (self._note_msg(ch, t), top.append((t, o, ln, ch))))
+            elif op in (0x03, 0x04):
+                self._record(mm, op, body, length, None)
+            pos = body + length
+        if top:
+            self.segments.append(('top', top))
+        self.readable = pos
+
+    def messages(self, channel_ids: set[int], start: int | None, stop: int | None):
+        lo = -1 if start is None else start
+        hi = 2 ** 63 if stop is None else stop
+        with self.path.open('rb') as f:
+            mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        try:
+            def seg_iter(k, seg):
+                kind = seg[0]
+                if kind == 'top':
+                    items = [(t, k, i, bytes(mm[o:o + ln]), ch) for i, (t, o, ln, ch) in enumerate(seg[1])
+                             if ch in channel_ids and lo <= t < hi]
+                    items.sort(key=lambda x: (x[0], x[2]))
+                    yield from items
+                    return
+                _, rec, avail_end = seg
+                op, length = _REC(mm, rec)
+                body = rec + 9
+                s, _e, usize, _crc = _CHUNK(mm, body)
+                yield (s, k, -1, None, None)         # sentinel: lets the merge stay lazy
+                n, = _U32(mm, body + 28)
+                comp = bytes(mm[body + 32:body + 32 + n]).decode()
+                rlen, = _U64(mm, body + 32 + n)
+                rstart = body + 32 + n + 8
+                if avail_end is None:
+                    data = _decompress(str(self.path), mm[rstart:rstart + rlen], comp, usize)
+                else:
+                    data = bytes(mm[rstart:avail_end])
+                items = []
+
+                def emit(t, o, ln, ch):
+                    if ch in channel_ids and lo <= t < hi:
+                        items.append((t, k, len(items), data[o:o + ln], ch))
+                self._inner(data, 0, len(data), emit)
+                items.sort(key=lambda x: (x[0], x[2]))
+                yield from items
+
+            gens = [seg_iter(k, seg) for k, seg in enumerate(self.segments)]
+            for t, _k, idx, data, ch in heapq.merge(*gens):
+                if idx >= 0:
+                    yield ch, t, data
+        finally:
+            mm.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# reader
+
+
+def _detect(path: Path) -> str:
+    """'dir', 'mcap', 'db3' or 'ros1' (raises BagError)."""
+    if not path.exists():
+        raise BagError(f'{path}: no such file or directory')
+    if path.is_dir():
+        if not (path / 'metadata.yaml').is_file():
+            mcaps = sorted(path.glob('*.mcap'))
+            hint = f' (it holds {mcaps[0].name}: pass that file)' if len(mcaps) == 1 else ''
+            raise BagError(f'{path}: not a ROS 2 bag directory: no metadata.yaml{hint}')
+        return 'dir'
+    try:
+        with path.open('rb') as f:
+            head = f.read(16)
+    except OSError as err:
+        raise BagError(f'{path}: cannot read: {err.strerror}') from None
+    if head.startswith(MCAP_MAGIC):
+        return 'mcap'
+    if head.startswith(ROS1_MAGIC):
+        return 'ros1'
+    if head.startswith(SQLITE_MAGIC):
+        return 'db3'
+    if not head:
+        raise BagError(f'{path}: empty file')
+    raise BagError(f'{path}: not a bag (neither MCAP, sqlite3 nor ROS 1 bag v2.0)')
+
+
+class BagReader:
+    """Reader of ROS 2 / ROS 1 bags yielding raw CDR in log-time order (see module doc)."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.kind = _detect(self.path)
+        self.storage = ''
+        self.truncation: Truncation | None = None
+        self.typestore = jazzy_typestore()
+        self._reader = None
+        self._recovery: list[_McapRecovery] = []
+        self._conns: dict[str, list] = {}       # topic -> connections (rosbags)
+        self._topics: dict[str, TopicInfo] = {}
+        self._ros1_types: dict = {}
+        self._start = None
+        self._end = None
+        self._count = 0
+        self._stampers: dict[str, Any] = {}
+        try:
+            self._open()
+        except BagError:
+            self.close()
+            raise
+        except Exception as err:  # rosbags raises several classes; keep one line naming the file
+            self.close()
+            raise BagError(f'{self.path}: cannot read bag: {_one_line(err)}') from None
+
+    # -- opening
+    def _open(self):
+        if self.kind == 'ros1':
+            self._open_ros1()
+            return
+        from rosbags.rosbag2 import Reader
+        from rosbags.rosbag2.errors import ReaderError
+        self.storage = {'mcap': 'mcap', 'db3': 'sqlite3'}.get(self.kind, '')
+        if self.kind == 'dir':
+            self.storage = self._dir_storage()
+        reader = Reader(self.path)
+        try:
+            reader.open()
+        except ReaderError as err:
+            if self.storage != 'mcap':
+                raise BagError(f'{self.path}: cannot read bag: {_one_line(err)}') from None
+            self._open_recovery(str(err))
+            return
+        self._reader = reader
+        for conn in reader.connections:
+            self._conns.setdefault(conn.topic, []).append(conn)
+        self._register_embedded(
+            (c.msgtype, c.msgdef.format.name, c.msgdef.data) for c in reader.connections)
+        for topic, conns in self._conns.items():
+            self._add_topic(topic, conns[0].msgtype, sum(c.msgcount for c in conns))
+        if reader.message_count:
+            self._start, self._end = reader.start_time, reader.end_time - 1
+        self._count = reader.message_count
+
+    def _dir_storage(self) -> str:
+        from ruamel.yaml import YAML
+        try:
+            meta = YAML(typ='safe').load((self.path / 'metadata.yaml').read_text())
+            self._meta = meta['rosbag2_bagfile_information']
+            return str(self._meta.get('storage_identifier', ''))
+        except Exception as err:
+            raise BagError(f'{self.path / "metadata.yaml"}: invalid bag metadata: {_one_line(err)}') from None
+
+    def _open_recovery(self, why: str):
+        if self.kind == 'dir':
+            files = [self.path / Path(p).name for p in self._meta.get('relative_file_paths', [])]
+            expected = int(self._meta.get('message_count', 0))
+            expected_topics = {x['topic_metadata']['name']: x['topic_metadata']['type']
+                               for x in self._meta.get('topics_with_message_count', [])}
+        else:
+            files, expected, expected_topics = [self.path], None, {}
+        for f in files:
+            if not f.exists():
+                raise BagError(f'{f}: storage file listed in metadata.yaml is missing')
+            self._recovery.append(_McapRecovery(f))
+        counts: dict[tuple[str, str], int] = {}
+        for rec in self._recovery:
+            for cid, (topic, msgtype) in rec.channels.items():
+                counts[(topic, msgtype)] = counts.get((topic, msgtype), 0) + rec.counts.get(cid, 0)
+            self._register_embedded((t, enc, d) for t, (enc, d) in rec.msgdefs.items())
+        for topic, msgtype in expected_topics.items():
+            counts.setdefault((topic, msgtype), 0)
+        for (topic, msgtype), n in counts.items():
+            self._add_topic(topic, msgtype, n)
+        starts = [r.start for r in self._recovery if r.start is not None]
+        ends = [r.end for r in self._recovery if r.end is not None]
+        self._start = min(starts) if starts else None
+        self._end = max(ends) if ends else None
+        self._count = sum(counts.values())
+        bad = [r for r in self._recovery if not r.complete]
+        if not bad:  # all files are complete but rosbags refused them: a real error
+            raise BagError(f'{self.path}: cannot read bag: {_one_line(why)}')
+        r = bad[0]
+        self.truncation = Truncation(
+            str(r.path), sum(x.size for x in self._recovery), sum(x.readable for x in self._recovery),
+            self._count, expected)
+
+    def _open_ros1(self):
+        from rosbags.rosbag1 import Reader
+        from rosbags.typesys import get_types_from_msg
+        self.storage = 'ros1'
+        reader = Reader(self.path)
+        reader.open()
+        self._reader = reader
+        bagtypes: dict = {}
+        for conn in reader.connections:
+            self._conns.setdefault(conn.topic, []).append(conn)
+            try:
+                bagtypes.update(get_types_from_msg(conn.msgdef.data, conn.msgtype))
+            except Exception:  # noqa: BLE001  unparsable definition: the topic is marked unknown
+                pass
+        self._ros1_types = bagtypes
+        # custom (non-Jazzy) types: register the bag's own definitions (without the ROS 1 Header)
+        custom = {k: v for k, v in bagtypes.items()
+                  if k not in self.typestore.fielddefs and k != HEADER}
+        if custom:
+            try:
+                self.typestore.register(custom)
+            except Exception:  # noqa: BLE001
+                pass
+        for topic, conns in self._conns.items():
+            msgtype = conns[0].msgtype
+            self._add_topic(topic, msgtype, sum(c.msgcount for c in conns))
+            info = self._topics[topic]
+            jazzy = (self.typestore.fielddefs,)
+            if info.known and _layout((bagtypes,) + jazzy, msgtype) != _layout(jazzy, msgtype):
+                info.known = False
+                info.note = f'ROS 1 definition of {msgtype} differs from the ROS 2 Jazzy one'
+        if reader.message_count:
+            self._start, self._end = reader.start_time, reader.end_time - 1
+        self._count = reader.message_count
+
+    def _register_embedded(self, defs: Iterable[tuple[str, str, str]]):
+        """Register custom types whose definitions the bag embeds (never override Jazzy types)."""
+        from rosbags.typesys import get_types_from_idl, get_types_from_msg
+        for msgtype, fmt, data in defs:
+            if msgtype in self.typestore.fielddefs or not data:
+                continue
+            try:
+                fmt = str(fmt).upper()
+                types = (get_types_from_msg(data, msgtype) if fmt in ('MSG', 'ROS2MSG')
+                         else get_types_from_idl(data))
+                types = {k: v for k, v in types.items() if k not in self.typestore.fielddefs}
+                self.typestore.register(types)
+            except Exception:  # noqa: BLE001  stays unknown; reported per topic
+                pass
+
+    def _add_topic(self, topic: str, msgtype: str, count: int):
+        known = msgtype in self.typestore.fielddefs
+        note = '' if known else f'unknown message type {msgtype} (not ROS 2 Jazzy, no definition in the bag)'
+        self._topics[topic] = TopicInfo(topic, msgtype, count, known, note)
+
+    # -- properties
+    @property
+    def topics(self) -> dict[str, TopicInfo]:
+        """Topic name -> TopicInfo (count from the bag's index or the recovery scan)."""
+        return dict(self._topics)
+
+    @property
+    def message_count(self) -> int:
+        return self._count
+
+    @property
+    def start_ns(self) -> int | None:
+        """Log time of the first message (None for an empty bag)."""
+        return self._start
+
+    @property
+    def end_ns(self) -> int | None:
+        """Log time of the last message (None for an empty bag)."""
+        return self._end
+
+    @property
+    def description(self) -> str:
+        kinds = {'mcap': 'ROS 2 (MCAP)', 'sqlite3': 'ROS 2 (sqlite3)', 'ros1': 'ROS 1 (converted to CDR)'}
+        return kinds.get(self.storage, self.storage or self.kind)
+
+    def topics_of_type(self, msgtype: str) -> list[str]:
+        return sorted(t for t, i in self._topics.items() if i.msgtype == msgtype)
+
+    def stamp_reader(self, msgtype: str):
+        """Cached ``stamp_reader`` for the bag's typestore."""
+        if msgtype not in self._stampers:
+            self._stampers[msgtype] = stamp_reader(self.typestore, msgtype)
+        return self._stampers[msgtype]
+
+    # -- messages
+    def messages(self, topics: Iterable[str] | None = None, start_ns: int | None = None,
+                 stop_ns: int | None = None) -> Iterator[tuple[str, str, int, bytes]]:
+        """Yield ``(topic, msgtype, log_time_ns, raw_cdr_bytes)`` in log-time order.
+
+        ``topics``: subset to read (None = all); ``start_ns <= t < stop_ns`` (absolute log time).
+        """
+        if topics is None:
+            wanted = list(self._topics)
+        else:
+            wanted = list(topics)
+            missing = [t for t in wanted if t not in self._topics]
+            if missing:
+                raise BagError(f'{self.path}: no topic {missing[0]} in the bag '
+                               f'(topics: {", ".join(sorted(self._topics)) or "none"})')
+        if self._recovery:
+            yield from self._messages_recovery(set(wanted), start_ns, stop_ns)
+            return
+        if self._reader is None:
+            raise BagError(f'{self.path}: reader is closed')
+        conns = [c for t in wanted for c in self._conns.get(t, [])]
+        if not conns:
+            return
+        if self.storage == 'ros1':
+            yield from self._messages_ros1(conns, start_ns, stop_ns)
+            return
+        try:
+            for conn, t, raw in self._reader.messages(connections=conns, start=start_ns, stop=stop_ns):
+                yield conn.topic, conn.msgtype, t, raw
+        except BagError:
+            raise
+        except Exception as err:
+            raise BagError(f'{self.path}: read error: {_one_line(err)}') from None
+
+    def _messages_ros1(self, conns, start_ns, stop_ns):
+        for c in conns:
+            info = self._topics[c.topic]
+            if not info.known:
+                raise BagError(f'{self.path}: topic {c.topic}: cannot convert ROS 1 message: {info.note}')
+        ros1_to_cdr = self.typestore.ros1_to_cdr
+        idx = 0
+        try:
+            for conn, t, raw in self._reader.messages(connections=conns, start=start_ns, stop=stop_ns):
+                yield conn.topic, conn.msgtype, t, bytes(ros1_to_cdr(raw, conn.msgtype))
+                idx += 1
+        except BagError:
+            raise
+        except Exception as err:
+            raise BagError(f'{self.path}: ROS 1 read/convert error after {idx} messages: '
+                           f'{_one_line(err)}') from None
+
+    def _messages_recovery(self, wanted: set[str], start_ns, stop_ns):
+        gens = []
+        for k, rec in enumerate(self._recovery):
+            ids = {cid for cid, (topic, _) in rec.channels.items() if topic in wanted}
+            chmap = rec.channels
+
+            def gen(rec=rec, ids=ids, chmap=chmap):
+                for ch, t, data in rec.messages(ids, start_ns, stop_ns):
+                    topic, msgtype = chmap[ch]
+                    yield t, topic, msgtype, data
+            gens.append(gen())
+        merged = gens[0] if len(gens) == 1 else heapq.merge(*gens, key=lambda x: x[0])
+        for t, topic, msgtype, data in merged:
+            yield topic, msgtype, t, data
+
+    def decode(self, msgtype: str, raw):
+        """Deserialize raw CDR of ``msgtype`` into a rosbags message object."""
+        try:
+            return self.typestore.deserialize_cdr(raw, msgtype)
+        except Exception as err:
+            raise BagError(f'{self.path}: cannot decode {msgtype}: {_one_line(err)}') from None
+
+    # -- lifetime
+    def close(self):
+        reader, self._reader = self._reader, None
+        if reader is not None:
+            try:
+                reader.close()
+            except Exception:  # noqa: BLE001
+                pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+def open_bag(path: str | os.PathLike) -> BagReader:
+    """Open a bag for reading (ROS 2 directory, .mcap, .db3 or ROS 1 .bag)."""
+    return BagReader(path)
+
+
+# ---------------------------------------------------------------------------------------------
+# statistics (relacc-bag info)
+
+
+@dataclasses.dataclass
+class TopicStats:
+    topic: str
+    msgtype: str
+    count: int
+    first_ns: int | None = None
+    last_ns: int | None = None
+    rate_hz: float | None = None
+    median_dt: float | None = None
+    max_gap_s: float | None = None
+    max_gap_at_ns: int | None = None
+    gaps: int = 0                        # intervals > 2 x median interval
+    has_header: bool = False
+    stamps_monotonic: bool | None = None  # header stamps non-decreasing (None: no header)
+    backwards: int = 0                   # number of header stamps earlier than their predecessor
+    first_backwards_index: int | None = None
+    first_backwards_s: float | None = None   # by how much it went back [s]
+
+
+def bag_stats(reader: BagReader, topics: Iterable[str] | None = None) -> dict[str, TopicStats]:
+    """One pass over the bag: per topic rate, gaps and header-stamp monotonicity.
+
+    Rates and gaps use the header stamp when the type has a header, else the log time.
+    """
+    names = list(reader.topics) if topics is None else list(topics)
+    times: dict[str, list[int]] = {t: [] for t in names}
+    stampers = {t: reader.stamp_reader(reader.topics[t].msgtype) for t in names}
+    for topic, _mt, t, raw in reader.messages(names):
+        st = stampers[topic]
+        times[topic].append(st(raw) if st is not None else t)
+    out = {}
+    for name in names:
+        info = reader.topics[name]
+        arr = np.asarray(times[name], dtype=np.int64)
+        s = TopicStats(name, info.msgtype, int(arr.size), has_header=stampers[name] is not None)
+        if arr.size:
+            s.first_ns, s.last_ns = int(arr[0]), int(arr[-1])
+        if arr.size >= 2:
+            d = np.diff(arr)
+            span = (int(arr.max()) - int(arr.min())) * 1e-9
+            s.rate_hz = (arr.size - 1) / span if span > 0 else math.inf
+            pos = d[d > 0]
+            s.median_dt = float(np.median(pos)) * 1e-9 if pos.size else 0.0
+            k = int(np.argmax(d))
+            s.max_gap_s, s.max_gap_at_ns = float(d[k]) * 1e-9, int(arr[k])
+            if s.median_dt:
+                s.gaps = int(np.count_nonzero(d > 2.0 * s.median_dt * 1e9))
+            back = np.flatnonzero(d < 0)
+            if s.has_header:
+                s.backwards = int(back.size)
+                s.stamps_monotonic = back.size == 0
+                if back.size:
+                    s.first_backwards_index = int(back[0]) + 1
+                    s.first_backwards_s = float(-d[back[0]]) * 1e-9
+        elif s.has_header:
+            s.stamps_monotonic = True
+        out[name] = s
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# writer
+
+
+_QOS_PRESETS = ('data', 'latched')
+
+
+def _rosbags_qos(preset: str | None):
+    if preset is None:
+        return []
+    from rosbags.interfaces import (
+        Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime,
+    )
+    if preset not in _QOS_PRESETS:
+        raise BagError(f'unknown QoS preset {preset!r} (use one of {_QOS_PRESETS})')
+    inf = QosTime(2147483647, 4294967295)
+    if preset == 'data':
+        return [Qos(QosHistory.KEEP_ALL, 0, QosReliability.RELIABLE, QosDurability.VOLATILE,
+                    inf, inf, QosLiveliness.AUTOMATIC, inf, False)]
+    return [Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL,
+                inf, inf, QosLiveliness.AUTOMATIC, inf, False)]
+
+
+class BagWriter:
+    """Writer of a ROS 2 bag directory (``metadata.yaml`` + one MCAP or sqlite3 file).
+
+    >>> with BagWriter('bags/x') as w:
+    ...     w.add_topic('/gnss/fix', NAVSATFIX)
+    ...     w.write('/gnss/fix', t_ns, {'header': {'stamp': t_ns, 'frame_id': 'gnss'}, 'latitude': 30.5})
+    """
+
+    def __init__(self, path: str | os.PathLike, *, storage: str = 'mcap', compression: str | None = None,
+                 overwrite: bool = False):
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        self.path = Path(path)
+        if storage not in ('mcap', 'sqlite3'):
+            raise BagError(f'{self.path}: unknown storage {storage!r} (mcap or sqlite3)')
+        if self.path.exists():
+            if not overwrite:
+                raise BagError(f'{self.path}: exists already, not overwriting')
+            if self.path.is_dir() and (self.path / 'metadata.yaml').exists():
+                import shutil
+                shutil.rmtree(self.path)
+            else:
+                raise BagError(f'{self.path}: exists and is not a bag directory, not overwriting')
+        if not self.path.parent.is_dir():
+            raise BagError(f'{self.path}: parent directory does not exist')
+        self.typestore = jazzy_typestore()
+        plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
+        self._w = Writer(self.path, version=9, storage_plugin=plugin)
+        if compression:
+            if compression != 'zstd':
+                raise BagError(f'{self.path}: unsupported compression {compression!r} (zstd)')
+            from rosbags.rosbag2 import CompressionFormat, CompressionMode
+            self._w.set_compression(
+                CompressionMode.STORAGE if storage == 'mcap' else CompressionMode.MESSAGE,
+                CompressionFormat.ZSTD)
+        self.storage = storage
+        self._conns: dict[str, Any] = {}
+        self._types: dict[str, str] = {}
+        self.counts: dict[str, int] = {}
+        try:
+            self._w.open()
+        except Exception as err:
+            raise BagError(f'{self.path}: cannot create bag: {_one_line(err)}') from None
+        self._open = True
+
+    def add_topic(self, topic: str, msgtype: str, *, msgdef: str | None = None,
+                  qos: str | None = 'data') -> str:
+        """Declare a topic.  ``msgdef``: ROS 2 ``.msg`` text for a type that is not in Jazzy.
+
+        ``qos``: offered QoS stored in the bag ('data' RELIABLE+KEEP_ALL, 'latched'
+        TRANSIENT_LOCAL depth 1, None).
+        """
+        if topic in self._conns:
+            raise BagError(f'{self.path}: topic {topic} added twice')
+        if msgtype not in self.typestore.fielddefs:
+            if not msgdef:
+                raise BagError(f'{self.path}: topic {topic}: unknown message type {msgtype} '
+                               '(give its msgdef)')
+            from rosbags.typesys import get_types_from_msg
+            try:
+                self.typestore.register(get_types_from_msg(msgdef, msgtype))
+            except Exception as err:
+                raise BagError(f'{self.path}: topic {topic}: bad msgdef for {msgtype}: '
+                               f'{_one_line(err)}') from None
+        try:
+            conn = self._w.add_connection(topic, msgtype, typestore=self.typestore,
+                                          offered_qos_profiles=_rosbags_qos(qos))
+        except Exception as err:
+            raise BagError(f'{self.path}: topic {topic}: {_one_line(err)}') from None
+        self._conns[topic] = conn
+        self._types[topic] = msgtype
+        self.counts[topic] = 0
+        return topic
+
+    def serialize(self, topic_or_type: str, msg) -> bytes:
+        """Raw CDR of a message object or dict for a topic (or a message type name)."""
+        msgtype = self._types.get(topic_or_type, topic_or_type)
+        if isinstance(msg, dict):
+            msg = make_message(self.typestore, msgtype, msg)
+        try:
+            return bytes(self.typestore.serialize_cdr(msg, msgtype))
+        except Exception as err:
+            raise BagError(f'{self.path}: cannot serialize {msgtype}: {_one_line(err)}') from None
+
+    def write(self, topic: str, t_ns: int, msg) -> None:
+        """Write one message at log time ``t_ns``: raw CDR bytes, a message object or a dict."""
+        conn = self._conns.get(topic)
+        if conn is None:
+            raise BagError(f'{self.path}: topic {topic} not added (call add_topic first)')
+        if not isinstance(msg, (bytes, bytearray, memoryview)):
+            msg = self.serialize(topic, msg)
+        try:
+            self._w.write(conn, int(t_ns), msg)
+        except Exception as err:
+            raise BagError(f'{self.path}: topic {topic}: write failed: {_one_line(err)}') from None
+        self.counts[topic] += 1
+
+    def close(self) -> None:
+        if getattr(self, '_open', False):
+            self._open = False
+            try:
+                self._w.close()
+            except Exception as err:
+                raise BagError(f'{self.path}: cannot finish bag: {_one_line(err)}') from None
+
+    def abort(self) -> None:
+        """Close without finishing (leaves an incomplete bag)."""
+        if getattr(self, '_open', False):
+            self._open = False
+            try:
+                self._w.storage.abort()
+            except Exception:  # noqa: BLE001
+                pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+        return False
