@@ -1,0 +1,102 @@
+"""relacc-bag: small bag command line (there is no ``ros2 bag`` here).
+
+    relacc-bag info BAG [--json]
+
+prints the storage, duration, message count and, per topic: type, count, rate, median interval,
+largest gap, number of gaps (intervals > 2 x the median), and whether header stamps are monotonic
+(first backwards index).  Rates and gaps use header stamps when the type has a header.
+Errors are one line on stderr, exit status 1.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import sys
+
+from graft_imu.bagio import BagError, bag_stats, open_bag
+
+
+def _utc(ns: int | None) -> str:
+    if ns is None:
+        return '-'
+    return datetime.datetime.fromtimestamp(ns / 1e9, tz=datetime.timezone.utc).isoformat(
+        timespec='milliseconds').replace('+00:00', 'Z')
+
+
+def _fmt(x, spec):
+    return '-' if x is None else format(x, spec)
+
+
+def info(path: str, as_json: bool = False, out=sys.stdout) -> int:
+    with open_bag(path) as reader:
+        stats = bag_stats(reader)
+        duration = ((reader.end_ns - reader.start_ns) * 1e-9) if reader.start_ns is not None else 0.0
+        if as_json:
+            doc = {
+                'path': str(reader.path), 'storage': reader.storage, 'description': reader.description,
+                'messages': reader.message_count, 'start_ns': reader.start_ns, 'end_ns': reader.end_ns,
+                'duration_s': duration,
+                'truncation': None if reader.truncation is None else {
+                    'text': reader.truncation.describe(),
+                    'file_bytes': reader.truncation.file_bytes,
+                    'readable_bytes': reader.truncation.readable_bytes,
+                    'messages_read': reader.truncation.messages_read,
+                    'messages_lost': reader.truncation.messages_lost},
+                'topics': {t: dict(vars(s), known=reader.topics[t].known, note=reader.topics[t].note)
+                           for t, s in stats.items()},
+            }
+            json.dump(doc, out, indent=1)
+            out.write('\n')
+            return 0
+        w = max([len('topic')] + [len(t) for t in stats])
+        wt = max([len('type')] + [len(s.msgtype) for s in stats.values()])
+        print(f'bag:       {reader.path}', file=out)
+        print(f'storage:   {reader.description}', file=out)
+        print(f'duration:  {duration:.3f} s   start {_utc(reader.start_ns)}   end {_utc(reader.end_ns)}',
+              file=out)
+        print(f'messages:  {reader.message_count}', file=out)
+        if reader.truncation is not None:
+            print(f'WARNING:   {reader.truncation.describe()}', file=out)
+        print(f'{"topic":<{w}}  {"type":<{wt}}  {"count":>8}  {"rate[Hz]":>9}  {"dt[s]":>9}  '
+              f'{"max gap[s]":>10}  {"gaps":>5}  stamps', file=out)
+        for t in sorted(stats):
+            s = stats[t]
+            if not s.has_header:
+                mono = 'no header (log time used)'
+            elif s.stamps_monotonic:
+                mono = 'monotonic'
+            else:
+                mono = (f'BACKWARDS x{s.backwards}, first at index {s.first_backwards_index} '
+                        f'(by {s.first_backwards_s:.6f} s)')
+            if not reader.topics[t].known:
+                mono += f'; {reader.topics[t].note}'
+            print(f'{t:<{w}}  {s.msgtype:<{wt}}  {s.count:>8}  {_fmt(s.rate_hz, "9.3f")}  '
+                  f'{_fmt(s.median_dt, "9.5f")}  {_fmt(s.max_gap_s, "10.4f")}  {s.gaps:>5}  {mono}',
+                  file=out)
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog='relacc-bag', description='Inspect ROS 2 / ROS 1 bags.')
+    sub = parser.add_subparsers(dest='cmd', required=True)
+    p_info = sub.add_parser('info', help='topics, types, counts, rates, duration, gaps, stamp order')
+    p_info.add_argument('bag', help='ROS 2 bag directory, .mcap, .db3 or ROS 1 .bag')
+    p_info.add_argument('--json', action='store_true', help='machine-readable output')
+    args = parser.parse_args(argv)
+    try:
+        if args.cmd == 'info':
+            return info(args.bag, args.json)
+    except BagError as err:
+        print(f'relacc-bag: error: {err}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print('relacc-bag: interrupted', file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+    return 2
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,89 @@
+"""Raw subscriber process for player tests and benchmarks.
+
+    python tests/helpers/raw_subscriber.py --out DIR [--timeout S] TOPIC:TYPE [TOPIC:TYPE ...]
+
+Subscribes (raw=True, RELIABLE + KEEP_ALL, EventsExecutor) to every TOPIC, tracks ``TOPIC/eos``
+with gnss_ins_ekf.rosio.EosTracker and also takes the latched ``/datum``.  Exits once every topic
+is complete (received == announced count).  Writes to DIR:
+
+- ``summary.json``: per topic count, announced eos count, first/last arrival time and the datum;
+- ``<n>.sha``: the sha256 digests (32 bytes each) of the raw messages of topic n, arrival order;
+- ``<n>.t.npy``: arrival times (time.monotonic_ns) of the messages of topic n.
+
+Exit status 0 when complete, 3 on timeout (summary still written, with what was pending).
+"""
+import argparse
+import hashlib
+import json
+import pathlib
+import sys
+import time
+
+import numpy as np
+import rclpy
+
+from gnss_ins_ekf import rosio
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument('--out', required=True)
+    ap.add_argument('--timeout', type=float, default=300.0)
+    ap.add_argument('--no-datum', action='store_true')
+    ap.add_argument('topics', nargs='+', help='TOPIC:pkg/msg/Type')
+    a = ap.parse_args(argv)
+    out = pathlib.Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rclpy.init()
+    node = rclpy.create_node('raw_subscriber')
+    tracker = rosio.EosTracker(node)
+    data: dict[str, list] = {}
+    times: dict[str, list] = {}
+    subs = []
+    for spec in a.topics:
+        topic, msgtype = spec.rsplit(':', 1)
+        buf, tbuf = [], []
+        clock = time.monotonic_ns
+
+        def cb(msg, buf=buf, tbuf=tbuf, name=topic):
+            buf.append(msg)
+            tbuf.append(clock())
+            tracker.received(name)
+        sub = node.create_subscription(rosio.message_class(msgtype), topic, cb, rosio.DATA_QOS, raw=True)
+        name = tracker.track(sub)
+        data[name], times[name] = buf, tbuf
+        subs.append(sub)
+    datum = {}
+    if not a.no_datum:
+        from sensor_msgs.msg import NavSatFix
+
+        def on_datum(m):
+            datum.update(lat=m.latitude, lon=m.longitude, h=m.altitude, frame_id=m.header.frame_id,
+                         stamp_ns=rosio.stamp_to_ns(m.header.stamp))
+        subs.append(node.create_subscription(NavSatFix, rosio.DATUM_TOPIC, on_datum, rosio.LATCHED_QOS))
+    ex = rosio.make_executor()
+    ex.add_node(node)
+    t0 = time.monotonic()
+    ok = False
+    while time.monotonic() - t0 < a.timeout:
+        ex.spin_once(timeout_sec=0.2)
+        if tracker.all_complete() and (a.no_datum or datum):
+            ok = True
+            break
+    summary = {'complete': ok, 'pending': tracker.pending(), 'datum': datum, 'topics': {}}
+    for k, (name, buf) in enumerate(sorted(data.items())):
+        (out / f'{k}.sha').write_bytes(b''.join(hashlib.sha256(m).digest() for m in buf))
+        np.save(out / f'{k}.t.npy', np.asarray(times[name], dtype=np.int64))
+        tt = times[name]
+        summary['topics'][name] = {
+            'index': k, 'count': len(buf), 'announced': tracker.announced(name),
+            'first_ns': tt[0] if tt else None, 'last_ns': tt[-1] if tt else None}
+    (out / 'summary.json').write_text(json.dumps(summary, indent=1))
+    ex.shutdown()
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0 if ok else 3
+
+
+if __name__ == '__main__':
+    sys.exit(main())
