@@ -23,7 +23,7 @@ setup(
     extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
-            
+            'ekf_node = gnss_ins_ekf.ekf_node:main'
         ],
     },
 )

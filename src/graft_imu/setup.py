@@ -25,7 +25,8 @@ setup(
         'console_scripts': [
             'player_node = graft_imu.player_node:main',
             'relacc-bag = graft_imu.bag_cli:main',
-            'relacc-basebag = graft_imu.basebag:main'
+            'relacc-basebag = graft_imu.basebag:main',
+            'graft_node = graft_imu.graft_node:main'
         ],
     },
 )

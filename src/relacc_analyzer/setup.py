@@ -23,7 +23,8 @@ setup(
     extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
-            
+            'relacc-report = relacc_analyzer.report:main',
+            'analyzer_node = relacc_analyzer.analyzer_node:main'
         ],
     },
 )
