@@ -28,7 +28,8 @@ def _fmt(x, spec):
     return '-' if x is None else format(x, spec)
 
 
-def info(path: str, as_json: bool = False, out=sys.stdout) -> int:
+def info(path: str, as_json: bool = False, out=None) -> int:
+    out = sys.stdout if out is None else out
     with open_bag(path) as reader:
         stats = bag_stats(reader)
         duration = ((reader.end_ns - reader.start_ns) * 1e-9) if reader.start_ns is not None else 0.0

@@ -122,7 +122,8 @@ def make_message(typestore, msgtype: str, fields: dict | None = None):
     """Build a rosbags message object of ``msgtype`` from a (nested) dict; missing fields default.
 
     Numeric arrays accept lists or numpy arrays; nested messages accept dicts or message objects.
-    ``header.stamp`` may also be given as an int (ns).
+    ``header.stamp`` (any builtin_interfaces/Time) may also be given as an int (ns).  Defaults are
+    zero / empty, except ``geometry_msgs/Quaternion.w`` = 1 as in ROS 2.
     """
     fdefs = typestore.fielddefs.get(msgtype)
     if fdefs is None:
@@ -132,6 +133,8 @@ def make_message(typestore, msgtype: str, fields: dict | None = None):
     kwargs = {}
     for name, (nodetype, desc) in fdefs[1]:
         given = fields.pop(name, None)
+        if given is None and msgtype == 'geometry_msgs/msg/Quaternion' and name == 'w':
+            given = 1.0      # the ROS 2 default (identity), as rclpy's Quaternion() has
         kwargs[name] = _make_field(typestore, nodetype, desc, given, f'{msgtype}.{name}')
     if fields:
         raise BagError(f'{msgtype}: unknown field(s) {sorted(fields)}')
