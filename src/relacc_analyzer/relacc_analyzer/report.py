@@ -1,0 +1,410 @@
+"""``relacc-report``: combine the runs of an experiment into tables, figures and machine-readable files.
+
+For every run (see :mod:`relacc_analyzer.runs`): navigation errors against the chosen reference
+(:mod:`nav_errors`), RMSE per channel (eq. 1, Tables IV/V), overlapping ADEV per channel on the tau
+grid (:mod:`adev`, eq. 4, Figs. 7/9); per grade and mode the impact ratio eq. (20) of every class
+against the ``all`` run of the same grade and mode (Figs. 8, 10-12).
+
+Reference (``--reference``):
+- ``clean`` (default, the paper's definition): the smoothed solution of the clean run --
+  error_class ``none``, filter grade ``navigation``, mode ``smoothed`` -- found among the inputs or
+  given with ``--clean-run``.  That run itself is not tabulated (its errors are zero by definition).
+- ``bag``: each run's own ``reference.npz`` (the bag's reference topic).
+
+Outputs in ``--out`` (default: ``report`` inside the deepest directory common to the inputs):
+``report.md``, ``rmse.csv``, ``adev.csv``, ``ratios.csv``, ``summary.json`` and PNG figures.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from graft_imu.errors import ERROR_CLASSES
+
+from . import adev as A
+from . import nav_errors as ne
+from .runs import RunFormatError, find_runs, load_run
+
+PROG = 'relacc-report'
+REFERENCES = ('clean', 'bag')
+CSV_CHANNELS = ('N_m', 'E_m', 'D_m', 'vN_mps', 'vE_mps', 'vD_mps', 'roll_deg', 'pitch_deg', 'yaw_deg')
+
+
+class ReportError(ValueError):
+    """An experiment that cannot be reported (one-line message)."""
+
+
+@dataclasses.dataclass
+class Settings:
+    reference: str = 'clean'
+    clean_run: str | None = None
+    grid: str = 'octave'
+    per_decade: int = 10
+    min_clusters: int = A.DEFAULT_MIN_CLUSTERS
+    band: tuple = A.DEFAULT_BAND
+    tolerance_ns: int = 0
+    engine: str = 'allantools'
+    figures: bool = True
+
+
+@dataclasses.dataclass
+class RunResult:
+    info: object
+    coverage: ne.Coverage
+    rmse: np.ndarray
+    n_used: np.ndarray
+    n_nan: np.ndarray
+    n_gap_rows: int
+    taus: np.ndarray
+    adev: np.ndarray
+    n_terms: np.ndarray
+
+
+def _say(progress, msg):
+    if progress:
+        print(msg, file=sys.stderr, flush=True)
+
+
+def _same_datum(a, b):
+    da, db = a.meta['datum'], b.meta['datum']
+    return (abs(da['lat_deg'] - db['lat_deg']) < 1e-9 and abs(da['lon_deg'] - db['lon_deg']) < 1e-9
+            and abs(da['h_m'] - db['h_m']) < 1e-4)
+
+
+def select_clean_run(runs, clean_run=None):
+    """The reference run of the paper: given path, or the unique none/navigation/smoothed run."""
+    if clean_run is not None:
+        return load_run(clean_run)
+    cands = [r for r in runs if r.error_class == 'none' and r.filter_grade == 'navigation'
+             and r.mode == 'smoothed']
+    if not cands:
+        raise ReportError('no clean reference run among the inputs (error_class none, filter_grade '
+                          'navigation, mode smoothed): add it, name it with --clean-run, or use '
+                          '--reference bag')
+    if len(cands) > 1:
+        raise ReportError('several clean reference runs: ' + ', '.join(str(r.path) for r in cands)
+                          + '; choose one with --clean-run')
+    return cands[0]
+
+
+def analyze_run(info, reference, settings, ref_info=None):
+    """Errors, RMSE and ADEV of one run against ``reference`` (a Trajectory)."""
+    if ref_info is not None:
+        if not _same_datum(info, ref_info):
+            raise ReportError(f'{info.path}: datum {info.meta["datum"]} differs from the reference '
+                              f'run {ref_info.path} ({ref_info.meta["datum"]})')
+        if info.orientation_frame != ref_info.orientation_frame:
+            raise ReportError(f'{info.path}: orientation_frame {info.orientation_frame!r} differs from '
+                              f'the reference run ({ref_info.orientation_frame!r})')
+    sol = info.load('solution')
+    try:
+        err = ne.compute_errors(sol, reference, info.datum_rad, settings.tolerance_ns,
+                                info.orientation_frame)
+        grid, n_gap = err.on_grid(info.rate_hz)
+    except ne.NavErrorsError as exc:
+        raise ReportError(f'{info.path}: {exc}') from None
+    r, n_used = ne.rmse(err.values)
+    try:
+        m = A.averaging_factors(grid.shape[0], settings.grid, settings.per_decade,
+                                settings.min_clusters)
+        res = A.oadev(grid, info.rate_hz, m / info.rate_hz, engine=settings.engine)
+    except A.AdevError as exc:
+        raise ReportError(f'{info.path}: {exc}') from None
+    n_nan_values = np.count_nonzero(~np.isfinite(err.values), axis=0)
+    return RunResult(info, err.coverage, r, n_used, n_nan_values, n_gap, res.taus, res.adev,
+                     res.n_terms)
+
+
+def group_ratios(results, band):
+    """{(grade, mode): {class: (ratio (9,), n_points (9,))}} against the ``all`` run of the group."""
+    out = {}
+    for key, by_class in groups(results).items():
+        if 'all' not in by_class:
+            continue
+        ra = by_class['all']
+        ratios = {}
+        for cls, r in by_class.items():
+            if cls == 'all':
+                continue
+            if r.info.rate_hz != ra.info.rate_hz:
+                raise ReportError(f'{r.info.path}: rate {r.info.rate_hz} Hz differs from the all run '
+                                  f'({ra.info.rate_hz} Hz)')
+            common, i1, i2 = np.intersect1d(np.round(r.taus * r.info.rate_hz).astype(np.int64),
+                                            np.round(ra.taus * ra.info.rate_hz).astype(np.int64),
+                                            return_indices=True)
+            try:
+                ratios[cls] = A.impact_ratio(common / ra.info.rate_hz, r.adev[i1], ra.adev[i2], band)
+            except A.AdevError as exc:
+                raise ReportError(f'{r.info.path}: {exc}') from None
+        out[key] = ratios
+    return out
+
+
+def groups(results):
+    """{(grade, mode): {error_class: RunResult}} in a stable order."""
+    out = {}
+    for r in sorted(results, key=lambda r: (r.info.grade, r.info.mode,
+                                            ERROR_CLASSES.index(r.info.error_class))):
+        out.setdefault((r.info.grade, r.info.mode), {})[r.info.error_class] = r
+    return out
+
+
+def analyze(paths, settings, progress=True):
+    """Load and analyse every run; returns ``(results, ref_description, ratios)``."""
+    runs = find_runs(paths)
+    ref_info = None
+    if settings.reference == 'clean':
+        ref_info = select_clean_run(runs, settings.clean_run)
+        _say(progress, f'[{PROG}] reference: clean run {ref_info.path} ({ref_info.label})')
+        reference = ref_info.load('solution')
+        todo = [r for r in runs if r.path.resolve() != ref_info.path.resolve()]
+        ref_desc = f'smoothed solution of the clean run `{ref_info.path}` ({ref_info.label})'
+    elif settings.reference == 'bag':
+        missing = [str(r.path) for r in runs if not r.has_reference]
+        if missing:
+            raise ReportError(f'--reference bag: no reference.npz in {", ".join(missing)}')
+        todo = runs
+        ref_desc = "each run's own bag reference (`reference.npz`)"
+    else:
+        raise ReportError(f'unknown reference {settings.reference!r} (choose clean or bag)')
+    if not todo:
+        raise ReportError('nothing to report: the only run given is the clean reference run')
+    results = []
+    for k, info in enumerate(todo, 1):
+        t0 = time.perf_counter()
+        ref = reference if ref_info is not None else info.load('reference')
+        res = analyze_run(info, ref, settings, ref_info)
+        results.append(res)
+        c = res.coverage
+        _say(progress, f'[{PROG}] {k}/{len(todo)} {info.label}: matched {c.matched}/{c.solution_samples}'
+                       f' (reference {c.reference_samples}), {int(res.n_nan.sum())} NaN values '
+                       f'excluded, {time.perf_counter() - t0:.1f} s')
+    return results, ref_desc, group_ratios(results, settings.band)
+
+
+# --- formatting ----------------------------------------------------------------------------------
+def sig4(x):
+    """Four significant digits, positional for 1e-5 <= |x| < 1e6 (like Tables IV/V), else exponent."""
+    if x is None or not np.isfinite(x):
+        return 'n/a'
+    if x == 0:
+        return '0'
+    xr = float(f'{x:.3e}')  # rounded to 4 significant digits first (0.00099996 -> 0.001000)
+    if not 1e-5 <= abs(xr) < 1e6:
+        return f'{x:.3e}'
+    decimals = 3 - math.floor(math.log10(abs(xr)))
+    return f'{xr:.{max(decimals, 0)}f}'
+
+
+def _md_table(header, rows):
+    lines = ['| ' + ' | '.join(header) + ' |', '|' + '|'.join('---' for _ in header) + '|']
+    lines += ['| ' + ' | '.join(r) + ' |' for r in rows]
+    return '\n'.join(lines)
+
+
+def _fname(*parts):
+    return '_'.join(''.join(ch if ch.isalnum() or ch in '-.' else '-' for ch in p) for p in parts)
+
+
+def write_outputs(out, results, ref_desc, ratios, settings, progress=True):
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    grp = groups(results)
+    headers = [f'{c} [{u}]' for c, u in zip(ne.CHANNELS, ne.UNITS)]
+    files = {'report': 'report.md', 'rmse': 'rmse.csv', 'adev': 'adev.csv', 'ratios': 'ratios.csv',
+             'summary': 'summary.json', 'figures': []}
+
+    with open(out / 'rmse.csv', 'w', newline='') as f:
+        w = csv.writer(f)
+        w.writerow(['grade', 'mode', 'error_class', 'filter_grade', 'matched', *CSV_CHANNELS])
+        for (g, mode), by_class in grp.items():
+            for cls, r in by_class.items():
+                w.writerow([g, mode, cls, r.info.filter_grade, r.coverage.matched,
+                            *[repr(float(x)) for x in r.rmse]])
+    with open(out / 'adev.csv', 'w', newline='') as f:
+        w = csv.writer(f)
+        w.writerow(['grade', 'mode', 'error_class', 'channel', 'unit', 'tau_s', 'adev', 'n_terms'])
+        for (g, mode), by_class in grp.items():
+            for cls, r in by_class.items():
+                for c, (ch, unit) in enumerate(zip(ne.CHANNELS, ne.UNITS)):
+                    for t, d, n in zip(r.taus, r.adev[:, c], r.n_terms[:, c]):
+                        w.writerow([g, mode, cls, ch, unit, repr(float(t)), repr(float(d)), int(n)])
+    with open(out / 'ratios.csv', 'w', newline='') as f:
+        w = csv.writer(f)
+        w.writerow(['grade', 'mode', 'error_class', 'band_lo_s', 'band_hi_s', *ne.CHANNELS])
+        for (g, mode), rat in ratios.items():
+            for cls, (r, _n) in rat.items():
+                w.writerow([g, mode, cls, settings.band[0], settings.band[1],
+                            *[repr(float(x)) for x in r]])
+
+    figs = {}
+    if settings.figures:
+        from . import plots
+        for (g, mode), by_class in grp.items():
+            for gname, idx in ne.GROUPS.items():
+                name = _fname('adev', g, mode, gname) + '.png'
+                curves = {cls: (r.taus, r.adev[:, list(idx)]) for cls, r in by_class.items()}
+                plots.adev_figure(out / name, f'ADEV of the {gname} errors, {g} grade, {mode}',
+                                  curves, [ne.LABELS[i] for i in idx], ne.UNITS[idx[0]], settings.band)
+                figs.setdefault((g, mode), []).append(name)
+            if (g, mode) in ratios and ratios[(g, mode)]:
+                name = _fname('ratio', g, mode) + '.png'
+                plots.ratio_figure(out / name,
+                                   f'Impact ratio eq. (20), {settings.band[0]:g}-{settings.band[1]:g} s, '
+                                   f'{g} grade, {mode}',
+                                   {c: v[0] for c, v in ratios[(g, mode)].items()}, ne.CHANNELS)
+                figs[(g, mode)].append(name)
+            _say(progress, f'[{PROG}] figures for {g}/{mode} written')
+        files['figures'] = [n for v in figs.values() for n in v]
+
+    md = ['# Relative-accuracy report', '',
+          f'- runs: {len(results)}; reference: {ref_desc}',
+          f'- errors: solution - reference at matching stamps (tolerance {settings.tolerance_ns} ns), '
+          "in the reference point's local NED frame; attitude as Euler differences, wrapped to ±180°",
+          f'- ADEV: overlapping (allantools oadev, engine `{settings.engine}`), tau grid '
+          f'`{settings.grid}`{f" ({settings.per_decade}/decade)" if settings.grid == "decade" else ""}'
+          f' from one sample to N/{settings.min_clusters}; NaN samples and unmatched stamps excluded',
+          f'- impact ratio eq. (20): mean of ADEV_one/ADEV_all over the grid taus in '
+          f'{settings.band[0]:g}-{settings.band[1]:g} s; the closer to 1, the larger the impact', '']
+    for (g, mode), by_class in grp.items():
+        fgs = sorted({r.info.filter_grade for r in by_class.values()})
+        md += [f'## {g} grade, {mode}', '', f'Filter tuning: {", ".join(fgs)} grade.', '',
+               '### RMSE of the navigation errors (eq. 1)', '']
+        md.append(_md_table(['class', *headers],
+                            [[cls, *[sig4(x) for x in r.rmse]] for cls, r in by_class.items()]))
+        md.append('')
+        if (g, mode) in ratios:
+            md += [f'### Impact ratio, eq. (20), {settings.band[0]:g}-{settings.band[1]:g} s '
+                   '(ADEV_class / ADEV_all)', '']
+            md.append(_md_table(['class', *ne.CHANNELS],
+                                [[cls, *[('n/a' if not np.isfinite(x) else f'{x:.3f}') for x in r]]
+                                 for cls, (r, _n) in ratios[(g, mode)].items()]))
+            md.append('')
+        else:
+            md += ['No `all` run for this grade and mode: no impact ratios.', '']
+        md += ['### Coverage', '']
+        md.append(_md_table(['class', 'run', 'matched', 'unmatched sol/ref', 'duplicates sol/ref',
+                             'NaN values excluded', 'grid gaps'],
+                            [[cls, f'`{r.info.path.name}`', str(r.coverage.matched),
+                              f'{r.coverage.solution_unmatched}/{r.coverage.reference_unmatched}',
+                              f'{r.coverage.solution_duplicates}/{r.coverage.reference_duplicates}',
+                              str(int(r.n_nan.sum())), str(r.n_gap_rows)]
+                             for cls, r in by_class.items()]))
+        md.append('')
+        for name in figs.get((g, mode), []):
+            md += [f'![{name}]({name})', '']
+    (out / 'report.md').write_text('\n'.join(md))
+
+    summary = {
+        'settings': {**dataclasses.asdict(settings), 'band': list(settings.band)},
+        'reference': ref_desc,
+        'channels': list(ne.CHANNELS), 'units': list(ne.UNITS),
+        'runs': [{'path': str(r.info.path), 'grade': r.info.grade, 'filter_grade': r.info.filter_grade,
+                  'error_class': r.info.error_class, 'mode': r.info.mode, 'rate_hz': r.info.rate_hz,
+                  'coverage': r.coverage.as_dict(), 'nan_values_excluded': r.n_nan.tolist(),
+                  'grid_gap_rows': r.n_gap_rows, 'rmse': r.rmse.tolist(), 'rmse_samples': r.n_used.tolist(),
+                  'taus_s': r.taus.tolist(), 'adev': r.adev.T.tolist()}
+                 for by_class in grp.values() for r in by_class.values()],
+        'ratios': [{'grade': g, 'mode': mode, 'error_class': cls, 'ratio': r.tolist(),
+                    'band_points': n.tolist()}
+                   for (g, mode), rat in ratios.items() for cls, (r, n) in rat.items()],
+        'files': files,
+    }
+    (out / 'summary.json').write_text(json.dumps(_jsonable(summary), indent=1) + '\n')
+    return out
+
+
+def _jsonable(o):
+    if isinstance(o, dict):
+        return {k: _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
+
+
+def default_out(paths):
+    """``report`` inside the deepest directory common to the inputs' parents (or the input itself
+    if it is a single experiment directory)."""
+    ps = [Path(p).resolve() for p in paths]
+    if len(ps) == 1 and not (ps[0] / 'run.json').is_file():
+        return ps[0] / 'report'
+    parents = [p.parent if (p / 'run.json').is_file() else p for p in ps]
+    return Path(os.path.commonpath([str(p) for p in parents])) / 'report'
+
+
+def build_parser():
+    p = argparse.ArgumentParser(
+        prog=PROG,
+        description='Combine the runs of a relacc experiment (classes x grades x forward/smoothed) '
+                    'into report.md (RMSE tables like Tables IV/V, eq. 20 impact ratios like Figs. 8-12, '
+                    'ADEV figures like Figs. 7/9), rmse.csv, adev.csv, ratios.csv and summary.json.',
+        epilog='RUN_DIR is a run directory (with run.json) or a directory holding run directories. '
+               'Exit status: 0 ok, 2 bad input (one-line message), 130 interrupted.')
+    p.add_argument('runs', nargs='+', metavar='RUN_DIR', help='run or experiment directories')
+    p.add_argument('-o', '--out', help='output directory (default: report/ inside the directory common '
+                                       'to the inputs)')
+    p.add_argument('--reference', choices=REFERENCES, default='clean',
+                   help="errors against the smoothed clean run (none, navigation filter; the paper's "
+                        "definition; default) or against each run's bag reference")
+    p.add_argument('--clean-run', metavar='DIR', help='the clean reference run (default: the unique '
+                   'none/navigation/smoothed run among the inputs)')
+    p.add_argument('--grid', choices=A.GRIDS, default='octave',
+                   help='tau grid: octave (1, 2, 4, ... samples; default) or decade (denser)')
+    p.add_argument('--per-decade', type=int, default=10, help='points per decade for --grid decade '
+                   '(default 10)')
+    p.add_argument('--min-clusters', type=int, default=A.DEFAULT_MIN_CLUSTERS,
+                   help='longest tau = N / this (default %(default)s)')
+    p.add_argument('--band', nargs=2, type=float, default=list(A.DEFAULT_BAND), metavar=('LO', 'HI'),
+                   help='short-term band of eq. (20) [s] (default 0.005 1)')
+    p.add_argument('--tolerance-ns', type=int, default=0,
+                   help='stamp matching tolerance [ns] (default 0: exact match)')
+    p.add_argument('--adev-engine', choices=A.ENGINES, default='allantools',
+                   help='allantools (default) or numba (same estimator, faster)')
+    p.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
+    p.add_argument('-q', '--quiet', action='store_true', help='no progress output')
+    p.add_argument('--debug', action='store_true', help='show tracebacks of unexpected errors')
+    return p
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    settings = Settings(reference=args.reference, clean_run=args.clean_run, grid=args.grid,
+                        per_decade=args.per_decade, min_clusters=args.min_clusters,
+                        band=tuple(args.band), tolerance_ns=args.tolerance_ns,
+                        engine=args.adev_engine, figures=not args.no_figures)
+    progress = not args.quiet
+    try:
+        A.band_mask([1.0], settings.band)  # validates the band before any work
+        t0 = time.perf_counter()
+        results, ref_desc, ratios = analyze(args.runs, settings, progress)
+        out = write_outputs(args.out or default_out(args.runs), results, ref_desc, ratios, settings,
+                            progress)
+        _say(progress, f'[{PROG}] wrote {out / "report.md"} ({time.perf_counter() - t0:.1f} s)')
+        return 0
+    except KeyboardInterrupt:
+        print(f'{PROG}: interrupted', file=sys.stderr)
+        return 130
+    except (ReportError, RunFormatError, ne.NavErrorsError, A.AdevError, OSError) as exc:
+        print(f'{PROG}: error: {exc}', file=sys.stderr)
+        return 2
+    except Exception as exc:  # unexpected: still one line unless --debug
+        if args.debug:
+            raise
+        print(f'{PROG}: internal error: {type(exc).__name__}: {exc} (rerun with --debug for the '
+              'traceback)', file=sys.stderr)
+        return 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,189 @@
+"""relacc-report end to end on a synthetic 16-run experiment with known errors.
+
+The truth: the injected error series (returned by the writer).  RMSE is recomputed here with numpy,
+ADEV and ratios with allantools directly on the injected series -- no stamps, no frames, no grid."""
+import csv
+import json
+import shutil
+import subprocess
+import sys
+
+import allantools
+import numpy as np
+import pytest
+
+from relacc_analyzer import report, runs
+from relacc_analyzer.nav_errors import CHANNELS
+
+RATE = 200.0
+BAND = (0.005, 1.0)
+
+
+@pytest.fixture(scope='module')
+def experiment(tmp_path_factory):
+    d = tmp_path_factory.mktemp('exp')
+    truth = runs.write_synthetic_experiment(d / 'runs', duration_s=60.0, rate_hz=RATE, seed=3)
+    return d / 'runs', truth
+
+
+@pytest.fixture(scope='module')
+def reported(experiment):
+    exp, truth = experiment
+    out = exp.parent / 'report'
+    assert report.main([str(exp), '-o', str(out), '-q']) == 0
+    return out, truth
+
+
+def read_csv(path):
+    with open(path, newline='') as f:
+        return list(csv.DictReader(f))
+
+
+def truth_oadev(e, taus):
+    return np.stack([allantools.oadev(e[:, c], rate=RATE, data_type='freq', taus=taus)[1]
+                     for c in range(9)], 1)
+
+
+def test_files_and_figures_exist(reported):
+    out, truth = reported
+    assert len(truth) == 16
+    for f in ('report.md', 'rmse.csv', 'adev.csv', 'ratios.csv', 'summary.json'):
+        assert (out / f).stat().st_size > 0, f
+    pngs = sorted(p.name for p in out.glob('*.png'))
+    # 3 ADEV figures for each of navigation/forward, tactical/forward, tactical/smoothed + 2 ratio charts
+    assert len(pngs) == 11 and 'ratio_tactical_smoothed.png' in pngs
+    assert all((out / p).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' for p in pngs)
+    md = (out / 'report.md').read_text()
+    assert all(f'![{p}]({p})' in md for p in pngs)
+
+
+def test_rmse_table_holds_the_injected_rmse(reported):
+    out, truth = reported
+    rows = read_csv(out / 'rmse.csv')
+    assert len(rows) == 15  # the clean reference run itself is not tabulated
+    for row in rows:
+        e = truth[(row['grade'], row['error_class'], row['mode'])]
+        want = np.sqrt(np.mean(e ** 2, axis=0))
+        got = np.array([float(row[c]) for c in report.CSV_CHANNELS])
+        np.testing.assert_allclose(got, want, rtol=1e-6, err_msg=str(row))
+        assert int(row['matched']) == e.shape[0]
+    # the markdown shows the same numbers with four significant digits, in Table IV/V layout
+    md = (out / 'report.md').read_text()
+    e = truth[('tactical', 'gwn', 'forward')]
+    line = '| gwn | ' + ' | '.join(report.sig4(x) for x in np.sqrt(np.mean(e ** 2, axis=0))) + ' |'
+    assert line in md
+    assert ('| class | N [m] | E [m] | D [m] | vN [m/s] | vE [m/s] | vD [m/s] | roll [deg] | '
+            'pitch [deg] | yaw [deg] |') in md
+
+
+def test_ratios_equal_allantools_on_the_injected_series(reported):
+    out, truth = reported
+    rows = read_csv(out / 'ratios.csv')
+    assert {(r['mode'], r['error_class']) for r in rows} == {
+        (m, c) for m in ('forward', 'smoothed') for c in ('abias', 'asf', 'awn', 'gbias', 'gsf', 'gwn')}
+    taus = np.array([1, 2, 4, 8, 16, 32, 64, 128]) / RATE  # the octave grid points inside 0.005-1 s
+    for row in rows:
+        one = truth_oadev(truth[('tactical', row['error_class'], row['mode'])], taus)
+        al = truth_oadev(truth[('tactical', 'all', row['mode'])], taus)
+        want = np.mean(one / al, axis=0)
+        got = np.array([float(row[c]) for c in CHANNELS])
+        np.testing.assert_allclose(got, want, rtol=1e-6, err_msg=str(row))
+    md = (out / 'report.md').read_text()
+    r = next(r for r in rows if r['error_class'] == 'gsf' and r['mode'] == 'smoothed')
+    assert '| gsf | ' + ' | '.join(f'{float(r[c]):.3f}' for c in CHANNELS) + ' |' in md
+
+
+def test_adev_csv_and_summary(reported):
+    out, truth = reported
+    rows = [r for r in read_csv(out / 'adev.csv')
+            if (r['grade'], r['mode'], r['error_class'], r['channel']) == ('tactical', 'forward', 'awn', 'yaw')]
+    taus = np.array([float(r['tau_s']) for r in rows])
+    np.testing.assert_allclose(taus, 2.0 ** np.arange(11) / RATE)  # up to N/9 = 1333 samples
+    assert rows[0]['unit'] == 'deg'
+    want = allantools.oadev(truth[('tactical', 'awn', 'forward')][:, 8], rate=RATE, data_type='freq',
+                            taus=taus)[1]
+    np.testing.assert_allclose([float(r['adev']) for r in rows], want, rtol=1e-6)
+    s = json.loads((out / 'summary.json').read_text())
+    assert s['settings']['reference'] == 'clean' and s['settings']['band'] == list(BAND)
+    assert len(s['runs']) == 15 and len(s['ratios']) == 12
+    assert all(r['coverage']['matched'] == 12000 and sum(r['nan_values_excluded']) == 0 for r in s['runs'])
+    assert all(r['band_points'] == [8] * 9 for r in s['ratios'])
+
+
+def test_bag_reference_gives_the_same_tables(experiment, reported, tmp_path):
+    exp, _truth = experiment
+    assert report.main([str(exp), '-o', str(tmp_path), '--reference', 'bag', '--no-figures', '-q']) == 0
+    clean = {(r['mode'], r['error_class']): r for r in read_csv(reported[0] / 'rmse.csv')}
+    bag = read_csv(tmp_path / 'rmse.csv')
+    assert len(bag) == 16  # with the bag reference the clean run is a run like the others
+    for r in bag:
+        if (r['grade'], r['error_class']) == ('navigation', 'none') and r['mode'] == 'smoothed':
+            assert all(float(r[c]) < 1e-9 for c in report.CSV_CHANNELS)
+            continue
+        for c in report.CSV_CHANNELS:
+            assert float(r[c]) == pytest.approx(float(clean[(r['mode'], r['error_class'])][c]), rel=1e-9)
+
+
+def _copy(experiment, tmp_path, names=None):
+    exp, _ = experiment
+    dst = tmp_path / 'runs'
+    shutil.copytree(exp, dst)
+    return dst
+
+
+def _edit_solution(run_dir, fn):
+    with np.load(run_dir / 'solution.npz') as z:
+        a = {k: z[k].copy() for k in z.files}
+    np.savez(run_dir / 'solution.npz', **fn(a))
+
+
+def test_partial_overlap_and_nan_are_reported(experiment, tmp_path):
+    exp = _copy(experiment, tmp_path)
+    _edit_solution(exp / 'tactical-abias-forward', lambda a: {k: v[3000:] for k, v in a.items()})
+
+    def nan_rows(a):
+        a['position'][[10, 11, 500]] = np.nan
+        return a
+    _edit_solution(exp / 'tactical-gwn-forward', nan_rows)
+    assert report.main([str(exp), '-o', str(tmp_path / 'out'), '--no-figures', '-q']) == 0
+    s = {(r['mode'], r['error_class']): r for r in json.loads((tmp_path / 'out/summary.json').read_text())['runs']}
+    c = s[('forward', 'abias')]['coverage']
+    assert (c['matched'], c['solution_unmatched'], c['reference_unmatched']) == (9000, 0, 3000)
+    g = s[('forward', 'gwn')]
+    assert g['nan_values_excluded'][:3] == [3, 3, 3] and g['rmse_samples'][:3] == [11997] * 3
+    assert g['rmse_samples'][3:] == [12000] * 6  # velocity and attitude do not use the position
+    md = (tmp_path / 'out/report.md').read_text()
+    assert '| abias | `tactical-abias-forward` | 9000 | 0/3000 | 0/0 | 0 | 0 |' in md
+
+
+def run_cli(*args):
+    p = subprocess.run([sys.executable, '-m', 'relacc_analyzer.report', *map(str, args)],
+                       capture_output=True, text=True, timeout=120)
+    return p.returncode, p.stdout, p.stderr
+
+
+def test_bad_input_is_one_line_and_exit_2(experiment, tmp_path):
+    (tmp_path / 'empty').mkdir()
+    rc, _o, err = run_cli(tmp_path / 'empty', '-q')
+    assert rc == 2 and err.count('\n') == 1 and 'Traceback' not in err
+    assert 'empty: no run directories in it' in err
+    exp = _copy(experiment, tmp_path)
+    shutil.rmtree(exp / 'navigation-none-smoothed')
+    rc, _o, err = run_cli(exp, '-q', '--no-figures')
+    assert rc == 2 and 'no clean reference run' in err and '--reference bag' in err
+    # a run whose stamps are all 1 ns off: no common stamps, the run is named
+    _edit_solution(exp / 'tactical-asf-smoothed', lambda a: {**a, 'stamp_ns': a['stamp_ns'] + 1})
+    rc, _o, err = run_cli(exp, '--reference', 'bag', '-q', '--no-figures')
+    assert rc == 2 and err.count('\n') == 1
+    assert 'tactical-asf-smoothed: no common stamps' in err
+    rc, _o, err = run_cli(exp, '--band', '1', '0.1', '-q')
+    assert rc == 2 and 'band must satisfy' in err
+
+
+def test_console_script_help():
+    exe = shutil.which('relacc-report')
+    assert exe, 'relacc-report is not on PATH: run `make build` (the entry point is in setup.py)'
+    p = subprocess.run([exe, '--help'], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0
+    for word in ('RUN_DIR', '--reference', '--grid', '--band', '--out', 'default'):
+        assert word in p.stdout
