@@ -1,0 +1,852 @@
+"""Loosely coupled 21-state GNSS/INS EKF with closed-loop feedback and RTS smoothing (the core).
+
+Pure numpy/numba, no ROS.  Model and state: :mod:`gnss_ins_ekf.ekf_math`; smoother:
+:mod:`gnss_ins_ekf.smoother`; mechanization: :mod:`gnss_ins_ekf.strapdown` (imported, not copied).
+
+Inputs (docs/conventions.md): IMU samples ``(t, dtheta, dvel)`` -- stamp [s] at the end of the
+interval, FRD increments [rad, m/s] over ``(t_prev, t]`` (a ROS Imu's mean rates times the actual
+interval: ``frames.ros_imu_to_increments``); GNSS fixes ``(t, lat, lon, h, cov_ned)`` -- antenna
+position, geodetic [rad, m], covariance NED [m^2] (``frames.cov_enu_to_ned`` of the NavSatFix
+covariance) or None.
+
+Processing, per accepted IMU sample: compensation ``(inc - b dt) / (1 + s)`` with the current
+sensor estimates, mechanization (``strapdown.ins_step_nb``), accumulation of the transition matrix
+``Phi <- (I + F dt) Phi``.  The covariance is propagated only at *covariance epochs*: on the time
+grid ``k / cov_rate`` and at every IMU sample that processes a GNSS fix, with ``P <- Phi P Phi^T +
+Q`` (``ekf_math.process_noise``).  A fix stamped ``t_f`` is processed at the IMU sample whose
+interval ``(t_prev, t]`` contains it, with the INS antenna position moved back to ``t_f`` along the
+velocity (exact for the synthetic fixes on IMU stamps, and first order within one IMU interval
+otherwise).  Update: Joseph form, chi-square gate on the NIS, closed-loop feedback of all 21 states.
+
+Determinism: the whole state of the filter lives in a few arrays that one compiled kernel updates
+sample by sample; feeding the same inputs one at a time or in chunks of any size gives bit-identical
+numbers.  Stream contract (what a node must do): feed IMU samples and fixes in stamp order, a fix
+before the IMU sample with the same stamp; a fix older than the start of the current IMU interval is
+rejected as ``late``.
+
+Bad input never raises from the per-sample calls: it is counted (``counts``) and, for the first
+occurrence of each kind, reported once through ``logging`` (logger ``gnss_ins_ekf.ekf``) with the
+stamp.  Malformed arguments (wrong shapes, non-positive rates) raise ``ValueError`` with one line.
+"""
+import dataclasses
+import logging
+import math
+
+import numpy as np
+from numba import njit
+
+from . import attitude as att
+from . import strapdown as sd
+from .attitude import q2dcm_into_nb
+from .ekf_math import (E_PM, E_SAMPLE, E_SENS, E_SLOT, E_T, G_NIS, G_RDIAG, G_STATUS, G_TFIX,
+                       G_TSAMPLE, G_Z, GNSS_STATUS, N_PACK, O_DT, O_DTH, O_DVL, O_NAV, O_STD, O_T,
+                       STATE_NAMES, U_EPOCH, U_PP, U_U, W_EP, W_GL, W_OUT, W_UP, accumulate_phi,
+                       apply_correction, build_fdt, cholesky_inplace, gnss_innovation, gnss_update,
+                       pack_sym, phi_to_record, process_noise, propagate_cov, unpack_sym)
+from .imu_model import ImuModel
+from .smoother import rts_backward, smooth_samples
+
+log = logging.getLogger(__name__)
+
+# --- counters (int64 array) ------------------------------------------------------------------------
+COUNT_NAMES = ('imu_received', 'imu_processed', 'imu_rejected_nonfinite', 'imu_rejected_nonpositive_dt',
+               'imu_rejected_before_init', 'imu_gaps', 'gnss_received', 'gnss_used', 'gnss_gated',
+               'gnss_bad_innovation_cov', 'gnss_late', 'gnss_nonfinite', 'gnss_after_end',
+               'gnss_cov_fallback', 'gnss_out_of_order', 'cov_not_pd', 'cov_epochs', 'update_epochs')
+C = {n: i for i, n in enumerate(COUNT_NAMES)}
+_C_RX, _C_PROC, _C_NONFIN, _C_NONPOS, _C_BEFORE, _C_GAPS = 0, 1, 2, 3, 4, 5
+_C_GUSED, _C_GGATED, _C_GBADS, _C_GLATE = 7, 8, 9, 10
+_C_NOTPD, _C_EPOCHS, _C_UPDEP = 15, 16, 17
+# --- float state -----------------------------------------------------------------------------------
+_F_TPREV, _F_TEPOCH, _F_DTACC, _F_STARTED, _F_T0, _F_GRIDN, _F_GAPMAX, _F_GAPFIRST, _F_GAPDT = range(9)
+_F_STD = 9            # 9 values: sigma of dr, dv, phi at the latest covariance epoch
+_F_FORCE = 18         # force a covariance epoch at the next sample
+_F_FIRST_NONFIN, _F_FIRST_NONPOS, _F_FIRST_BEFORE = 19, 20, 21   # stamps of the first rejections
+W_FS = 22
+# --- configuration array ---------------------------------------------------------------------------
+_K_LEVER, _K_DTNOM, _K_GAPF, _K_PERIOD, _K_GATE = 0, 3, 4, 5, 6
+_K_DENS2 = 7          # VRW^2 (3), ARW^2 (3)
+_K_PSD = 13           # 12
+_K_INVTAU = 25        # 12
+W_CFG = 37
+# kernel return codes
+_RUN_DONE, _RUN_OUT_FULL, _RUN_EP_FULL, _RUN_UP_FULL, _RUN_GL_FULL = 0, 1, 2, 3, 4
+_EPS_T = 1e-9
+
+
+@njit(cache=True)
+def _epoch(x, sens, p, phi, fs, cnt, cfg, ti, t_before, sample, gq, ght, ep, fills, bases, up, gl,
+           scratch_c, w21, wq, wt, pht, kk, s3, l3, z, la, dx, u):
+    """Covariance epoch at IMU sample ``sample`` (time ti): propagate P, process due fixes, record."""
+    process_noise(phi, scratch_c, cfg[_K_DENS2:_K_DENS2 + 6], cfg[_K_PSD:_K_PSD + 12], fs[_F_DTACC],
+                  w21, wt, wq)
+    propagate_cov(p, phi, wq, wt)
+    for d in range(12):
+        it = cfg[_K_INVTAU + d]
+        if it > 0.0:
+            sens[d] *= math.exp(-fs[_F_DTACC] * it)
+    ke = fills[1]
+    rec = ep[ke]
+    rec[E_T] = ti
+    rec[E_SAMPLE] = sample
+    rec[E_SLOT] = -1.0
+    pack_sym(p, rec[E_PM:E_PM + N_PACK])
+    phi_to_record(phi, rec)
+    for i in range(21):
+        u[i] = 0.0
+    nupd = 0
+    head = ght[0]
+    while head < ght[1] and gq[head, 0] <= ti + _EPS_T:
+        tf = gq[head, 0]
+        g = gl[fills[3]]
+        g[G_TFIX] = tf
+        g[G_TSAMPLE] = ti
+        st = 3
+        nis = math.nan
+        for i in range(3):
+            z[i] = math.nan
+            g[G_RDIAG + i] = gq[head, 4 + 4 * i]
+        if tf > t_before + _EPS_T or (t_before == ti and abs(tf - ti) <= _EPS_T):
+            q2dcm_into_nb(x[6:10], scratch_c)
+            gnss_innovation(x, scratch_c, cfg[_K_LEVER:_K_LEVER + 3], gq[head, 1], gq[head, 2],
+                            gq[head, 3], max(ti - tf, 0.0), z, la)
+            r = gq[head, 4:13].reshape((3, 3))
+            st, nis = gnss_update(p, la, z, r, cfg[_K_GATE], dx, pht, kk, s3, l3, wt)
+            if st == 0:
+                apply_correction(x, sens, dx)
+                for i in range(21):
+                    u[i] += dx[i]
+                nupd += 1
+                cnt[_C_GUSED] += 1
+            elif st == 1:
+                cnt[_C_GGATED] += 1
+            else:
+                cnt[_C_GBADS] += 1
+        else:
+            cnt[_C_GLATE] += 1
+        g[G_STATUS] = st
+        g[G_NIS] = nis
+        for i in range(3):
+            g[G_Z + i] = z[i]
+        fills[3] += 1
+        head += 1
+    ght[0] = head
+    if nupd > 0:
+        ku = fills[2]
+        rec[E_SLOT] = bases[2] + ku
+        urec = up[ku]
+        urec[U_EPOCH] = bases[1] + ke
+        pack_sym(p, urec[U_PP:U_PP + N_PACK])
+        for i in range(21):
+            urec[U_U + i] = u[i]
+        fills[2] += 1
+        cnt[_C_UPDEP] += 1
+    for d in range(12):
+        rec[E_SENS + d] = sens[d]
+    if not cholesky_inplace(p, wt):
+        cnt[_C_NOTPD] += 1
+        for i in range(21):                       # repair: keep the diagonal, drop correlations
+            for j in range(21):
+                if i != j:
+                    p[i, j] = 0.0
+            p[i, i] = max(p[i, i], 1e-30)
+    for i in range(9):
+        fs[_F_STD + i] = math.sqrt(max(p[i, i], 0.0))
+    for i in range(21):
+        for j in range(21):
+            phi[i, j] = 1.0 if i == j else 0.0
+    fs[_F_DTACC] = 0.0
+    fs[_F_TEPOCH] = ti
+    per = cfg[_K_PERIOD]
+    if per > 0.0:
+        n = fs[_F_GRIDN]
+        while fs[_F_T0] + n * per <= ti + _EPS_T:
+            n += 1.0
+        fs[_F_GRIDN] = n
+    fills[1] += 1
+    cnt[_C_EPOCHS] += 1
+
+
+@njit(cache=True)
+def _write_out(row, ti, x, fs, dthc, dvc, dt):
+    row[O_T] = ti
+    for i in range(10):
+        row[O_NAV + i] = x[i]
+    for i in range(9):
+        row[O_STD + i] = fs[_F_STD + i]
+    for i in range(3):
+        row[O_DTH + i] = dthc[i]
+        row[O_DVL + i] = dvc[i]
+    row[O_DT] = dt
+
+
+@njit(cache=True)
+def _forward_kernel(x, sens, p, phi, fs, cnt, cfg, gaps, t, dth, dvl, i0, gq, ght,
+                    out, ep, up, gl, fills, bases):
+    """Process IMU samples ``i0..`` of the chunk until done or an output block is full.
+
+    Returns ``(next_index, code)``; all filter state is in the array arguments (see GnssInsEkf).
+    """
+    n = t.shape[0]
+    c = np.empty((3, 3))
+    fn = np.zeros((9, 21))
+    tmp9 = np.empty((9, 21))
+    decay = np.empty(12)
+    dthc = np.empty(3)
+    dvc = np.empty(3)
+    w21 = np.empty((21, 21))
+    wq = np.empty((21, 21))
+    wt = np.empty((21, 21))
+    pht = np.empty((21, 3))
+    kk = np.empty((21, 3))
+    s3 = np.empty((3, 3))
+    l3 = np.empty((3, 3))
+    z = np.empty(3)
+    la = np.empty(3)
+    dx = np.empty(21)
+    u = np.empty(21)
+    dt_nom = cfg[_K_DTNOM]
+    gap_lim = cfg[_K_GAPF] * dt_nom
+    per = cfg[_K_PERIOD]
+    for i in range(i0, n):
+        if fills[0] >= out.shape[0]:
+            return i, _RUN_OUT_FULL
+        if fills[1] >= ep.shape[0]:
+            return i, _RUN_EP_FULL
+        if fills[2] >= up.shape[0]:
+            return i, _RUN_UP_FULL
+        if gl.shape[0] - fills[3] < ght[1] - ght[0] + 1:
+            return i, _RUN_GL_FULL
+        ti = t[i]
+        cnt[_C_RX] += 1
+        ok = math.isfinite(ti)
+        for a in range(3):
+            ok = ok and math.isfinite(dth[i, a]) and math.isfinite(dvl[i, a])
+        if not ok:
+            cnt[_C_NONFIN] += 1
+            if cnt[_C_NONFIN] == 1:
+                fs[_F_FIRST_NONFIN] = ti
+            continue
+        sample = float(cnt[_C_PROC])
+        if fs[_F_STARTED] == 0.0:
+            t0 = fs[_F_T0]
+            if math.isnan(t0) or abs(ti - t0) <= _EPS_T:
+                # the initial sample: the state is the initial state at its stamp; its increments
+                # only serve as the "previous sample" of the two-sample corrections
+                if math.isnan(t0):
+                    fs[_F_T0] = ti
+                for a in range(3):
+                    dthc[a] = (dth[i, a] - sens[a] * dt_nom) / (1.0 + sens[6 + a])
+                    dvc[a] = (dvl[i, a] - sens[3 + a] * dt_nom) / (1.0 + sens[9 + a])
+                    x[10 + a] = dthc[a]
+                    x[13 + a] = dvc[a]
+                x[16] = dt_nom
+                fs[_F_STARTED] = 1.0
+                fs[_F_TPREV] = ti
+                fs[_F_GRIDN] = 1.0
+                fs[_F_DTACC] = 0.0
+                q2dcm_into_nb(x[6:10], c)
+                _epoch(x, sens, p, phi, fs, cnt, cfg, ti, ti, sample, gq, ght, ep, fills, bases, up, gl,
+                       c, w21, wq, wt, pht, kk, s3, l3, z, la, dx, u)
+                _write_out(out[fills[0]], ti, x, fs, dthc, dvc, 0.0)
+                fills[0] += 1
+                cnt[_C_PROC] += 1
+                continue
+            if ti < t0 - _EPS_T:
+                cnt[_C_BEFORE] += 1
+                if cnt[_C_BEFORE] == 1:
+                    fs[_F_FIRST_BEFORE] = ti
+                continue
+            fs[_F_STARTED] = 1.0
+            fs[_F_TPREV] = t0
+            fs[_F_GRIDN] = 1.0
+            fs[_F_FORCE] = 1.0
+            x[16] = 0.0
+        t_before = fs[_F_TPREV]
+        dt = ti - t_before
+        if not dt > 0.0:
+            cnt[_C_NONPOS] += 1
+            if cnt[_C_NONPOS] == 1:
+                fs[_F_FIRST_NONPOS] = ti
+            continue
+        if dt > gap_lim:
+            cnt[_C_GAPS] += 1
+            if cnt[_C_GAPS] == 1:
+                fs[_F_GAPFIRST] = ti
+                fs[_F_GAPDT] = dt
+            fs[_F_GAPMAX] = max(fs[_F_GAPMAX], dt)
+            k = cnt[_C_GAPS] - 1
+            if k < gaps.shape[0]:
+                gaps[k, 0] = ti
+                gaps[k, 1] = dt
+            x[16] = 0.0                      # no two-sample correction across a gap
+        for a in range(3):
+            dthc[a] = (dth[i, a] - sens[a] * dt) / (1.0 + sens[6 + a])
+            dvc[a] = (dvl[i, a] - sens[3 + a] * dt) / (1.0 + sens[9 + a])
+        sd.ins_step_nb(x, dthc, dvc, dt)
+        q2dcm_into_nb(x[6:10], c)
+        build_fdt(x[0], x[2], x[3], x[4], x[5], c, dthc, dvc, dt, sens, fn)
+        for d in range(12):
+            decay[d] = math.exp(-dt * cfg[_K_INVTAU + d])
+        accumulate_phi(phi, fn, decay, tmp9)
+        fs[_F_TPREV] = ti
+        fs[_F_DTACC] += dt
+        due = fs[_F_FORCE] != 0.0
+        if ght[0] < ght[1] and gq[ght[0], 0] <= ti + _EPS_T:
+            due = True
+        if per > 0.0 and ti >= fs[_F_T0] + fs[_F_GRIDN] * per - _EPS_T:
+            due = True
+        if due:
+            fs[_F_FORCE] = 0.0
+            _epoch(x, sens, p, phi, fs, cnt, cfg, ti, t_before, sample, gq, ght, ep, fills, bases, up,
+                   gl, c, w21, wq, wt, pht, kk, s3, l3, z, la, dx, u)
+        _write_out(out[fills[0]], ti, x, fs, dthc, dvc, dt)
+        fills[0] += 1
+        cnt[_C_PROC] += 1
+    return n, _RUN_DONE
+
+
+# ==================================================================================================
+# Python API
+# ==================================================================================================
+def _vec3(name, x):
+    a = np.array(np.broadcast_to(np.asarray(x, dtype=np.float64), (3,)))
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f'{name}: expected 3 finite numbers, got {x!r}')
+    return a
+
+
+@dataclasses.dataclass(frozen=True)
+class EkfConfig:
+    """Filter parameters (the keys of ``config/ekf.yaml``; SI units, body FRD, NED).
+
+    lever_arm: IMU -> GNSS antenna [m], FRD.  imu_rate [Hz]: nominal rate (gap detection: an interval
+    above ``gap_factor / imu_rate`` is a gap, reported and propagated with its actual length; the
+    initial sample's interval).  cov_rate [Hz]: covariance epochs on the grid ``k / cov_rate`` (0:
+    only at GNSS fixes) -- the covariance is propagated, and the smoother stores, at those epochs.
+    gnss_sigma_ned [m]: fix sigma used when a fix has no valid covariance.  gate_probability: chi-square
+    gate of the 3-dof NIS (1.0 disables it).  init_*_std: initial 1-sigma of the nav errors (position
+    [m], velocity [m/s], attitude [rad] roll/pitch/yaw-like NED axes); the sensor states start at the
+    model's steady-state sigma times ``init_sensor_std_scale``.
+    """
+    lever_arm: tuple = (0.0, 0.0, 0.0)
+    imu_rate: float = 200.0
+    gap_factor: float = 1.5
+    cov_rate: float = 10.0
+    gnss_sigma_ned: tuple = (0.02, 0.02, 0.04)
+    gate_probability: float = 0.9999
+    init_pos_std: tuple = (0.05, 0.05, 0.05)
+    init_vel_std: tuple = (0.01, 0.01, 0.01)
+    init_att_std: tuple = (1.0e-4, 1.0e-4, 5.0e-4)
+    init_sensor_std_scale: float = 1.0
+
+    def __post_init__(self):
+        for f in ('lever_arm', 'gnss_sigma_ned', 'init_pos_std', 'init_vel_std', 'init_att_std'):
+            object.__setattr__(self, f, tuple(_vec3(f'EkfConfig.{f}', getattr(self, f))))
+        for f in ('gnss_sigma_ned', 'init_pos_std', 'init_vel_std', 'init_att_std'):
+            if min(getattr(self, f)) <= 0.0:
+                raise ValueError(f'EkfConfig.{f}: must be > 0, got {getattr(self, f)!r}')
+        if not (math.isfinite(self.imu_rate) and self.imu_rate > 0):
+            raise ValueError(f'EkfConfig.imu_rate: must be a finite rate > 0 Hz, got {self.imu_rate!r}')
+        if not (self.gap_factor >= 1.0):
+            raise ValueError(f'EkfConfig.gap_factor: must be >= 1, got {self.gap_factor!r}')
+        if not (math.isfinite(self.cov_rate) and self.cov_rate >= 0):
+            raise ValueError(f'EkfConfig.cov_rate: must be >= 0 Hz (0 = only at GNSS fixes), got {self.cov_rate!r}')
+        if not (0.0 < self.gate_probability <= 1.0):
+            raise ValueError(f'EkfConfig.gate_probability: must be in (0, 1], got {self.gate_probability!r}')
+        if not (self.init_sensor_std_scale > 0):
+            raise ValueError(f'EkfConfig.init_sensor_std_scale: must be > 0, got {self.init_sensor_std_scale!r}')
+
+    @classmethod
+    def from_dict(cls, d):
+        """From a mapping with (a subset of) the field names; unknown keys are an error."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        bad = sorted(set(d) - names)
+        if bad:
+            raise ValueError(f'EkfConfig: unknown parameter(s) {", ".join(bad)} (valid: {", ".join(sorted(names))})')
+        return cls(**{k: (tuple(v) if isinstance(v, (list, tuple, np.ndarray)) else v) for k, v in d.items()})
+
+    @property
+    def gate_threshold(self):
+        """Chi-square (3 dof) NIS threshold of ``gate_probability`` (inf when 1)."""
+        if self.gate_probability >= 1.0:
+            return math.inf
+        from scipy.stats import chi2
+        return float(chi2.ppf(self.gate_probability, 3))
+
+
+@dataclasses.dataclass(frozen=True)
+class InitialState:
+    """Navigation state at ``t`` (None: at the first IMU sample): lat, lon [rad], h [m], v_ned [m/s],
+    q_nb [w, x, y, z]; optional 1-sigma overrides of the config's init_*_std."""
+    lat: float
+    lon: float
+    h: float
+    v_ned: tuple
+    q_nb: tuple
+    t: float = None
+    pos_std: tuple = None
+    vel_std: tuple = None
+    att_std: tuple = None
+
+    @classmethod
+    def from_euler(cls, lat, lon, h, v_ned, rpy, t=None, **kw):
+        """From Euler ZYX roll, pitch, yaw [rad] (NED/FRD)."""
+        return cls(lat, lon, h, tuple(v_ned), tuple(att.euler_to_quat(np.asarray(rpy, float))), t=t, **kw)
+
+
+class _Blocks:
+    """Rows written by the kernel into fixed blocks (no reallocation, no copy while running)."""
+
+    def __init__(self, width, rows):
+        self.width = width
+        self.done = []
+        self.cur = np.empty((max(int(rows), 1), width))
+
+    def roll(self, filled, rows):
+        self.done.append(self.cur[:filled])
+        self.cur = np.empty((max(int(rows), 1), self.width))
+
+    def total(self, filled):
+        return sum(b.shape[0] for b in self.done) + filled
+
+    def consolidate(self, filled):
+        """One (n, width) array of all rows; frees the blocks while copying."""
+        if not self.done:
+            return self.cur[:filled]
+        out = np.empty((self.total(filled), self.width))
+        k = 0
+        blocks = self.done + [self.cur[:filled]]
+        self.done, self.cur = [], np.empty((1, self.width))
+        while blocks:
+            b = blocks.pop(0)
+            out[k:k + b.shape[0]] = b
+            k += b.shape[0]
+            del b
+        return out
+
+
+class Solution:
+    """A navigation solution at every processed IMU sample (forward filter or smoother).
+
+    Arrays (N = processed samples): ``t`` (N,), ``lat, lon, h`` (N,), ``v_ned`` (N, 3), ``q_nb``
+    (N, 4), ``rpy`` (N, 3) Euler ZYX [rad]; ``std`` (N, 9): 1-sigma of the position [m, NED],
+    velocity [m/s] and attitude [rad] errors (forward: at the latest covariance epoch; smoothed:
+    interpolated between epochs).  Per covariance epoch (K): ``epoch_t``, ``sensors`` (K, 12) the
+    estimates of b_g [rad/s], b_a [m/s^2], s_g, s_a [-], ``sensors_std`` (K, 12).
+    """
+
+    def __init__(self, rows, epoch_t, sensors, sensors_std, counts=None):
+        self.t = rows[:, O_T]
+        self.lat = rows[:, O_NAV]
+        self.lon = rows[:, O_NAV + 1]
+        self.h = rows[:, O_NAV + 2]
+        self.v_ned = rows[:, O_NAV + 3:O_NAV + 6]
+        self.q_nb = rows[:, O_NAV + 6:O_NAV + 10]
+        self.std = rows[:, O_STD:O_STD + 9]
+        self.epoch_t = epoch_t
+        self.sensors = sensors
+        self.sensors_std = sensors_std
+        self.counts = counts
+
+    @property
+    def rpy(self):
+        return att.quat_to_euler(self.q_nb)
+
+    @property
+    def pos_std(self):
+        return self.std[:, 0:3]
+
+    @property
+    def vel_std(self):
+        return self.std[:, 3:6]
+
+    @property
+    def att_std(self):
+        return self.std[:, 6:9]
+
+    def __len__(self):
+        return self.t.shape[0]
+
+
+class GnssInsEkf:
+    """Forward filter and smoother for one stream (see the module docstring).
+
+    ``imu``: :class:`ImuModel` (the filter's Q and the sensor states' initial sigma); ``init``:
+    :class:`InitialState`; ``config``: :class:`EkfConfig`; ``expected_samples``/``expected_duration``:
+    sizes of the first storage blocks (batch use; any value works, blocks are added as needed).
+
+    Stream use: ``add_gnss(...)`` / ``add_imu(...)`` in stamp order, ``finish()`` at the end of the
+    input, then ``smooth()``.  ``last`` is the latest forward solution row (for a node's output).
+    """
+
+    def __init__(self, imu, init, config=EkfConfig(), expected_samples=65536, expected_duration=None):
+        if not isinstance(imu, ImuModel):
+            raise ValueError(f'GnssInsEkf: imu must be an ImuModel, got {type(imu).__name__}')
+        self.imu = imu
+        self.config = config
+        self.init = init
+        cfg = np.zeros(W_CFG)
+        cfg[_K_LEVER:_K_LEVER + 3] = config.lever_arm
+        cfg[_K_DTNOM] = 1.0 / config.imu_rate
+        cfg[_K_GAPF] = config.gap_factor
+        cfg[_K_PERIOD] = 1.0 / config.cov_rate if config.cov_rate > 0 else 0.0
+        cfg[_K_GATE] = config.gate_threshold
+        cfg[_K_DENS2:_K_DENS2 + 3] = imu.accel_vrw ** 2
+        cfg[_K_DENS2 + 3:_K_DENS2 + 6] = imu.gyro_arw ** 2
+        cfg[_K_PSD:_K_PSD + 12] = imu.sensor_psd()
+        tau = imu.sensor_tau()
+        cfg[_K_INVTAU:_K_INVTAU + 12] = np.where(np.isfinite(tau), 1.0 / np.where(np.isfinite(tau), tau, 1.0), 0.0)
+        self._cfg = cfg
+        self._inv_tau = np.ascontiguousarray(cfg[_K_INVTAU:_K_INVTAU + 12])
+        q = np.asarray(init.q_nb, dtype=np.float64)
+        vals = [init.lat, init.lon, init.h, *np.asarray(init.v_ned, float), *q]
+        if len(vals) != 10 or not np.all(np.isfinite(vals)) or not abs(np.linalg.norm(q) - 1.0) < 1e-6:
+            raise ValueError(f'InitialState: need finite lat, lon, h, v_ned (3), unit q_nb (4); got {init!r}')
+        self._x = sd.make_state(init.lat, init.lon, init.h, init.v_ned, q)
+        self._sens = np.zeros(12)
+        std = np.concatenate([init.pos_std or config.init_pos_std, init.vel_std or config.init_vel_std,
+                              init.att_std or config.init_att_std,
+                              imu.sensor_sigma() * config.init_sensor_std_scale])
+        if np.any(std[9:] <= 0):
+            std[9:] = np.maximum(std[9:], 1e-12)      # a state the model says is exactly zero
+        self._p = np.diag(std ** 2)
+        self.p0 = self._p.copy()
+        self._phi = np.eye(21)
+        self._fs = np.zeros(W_FS)
+        self._fs[_F_T0] = math.nan if init.t is None else float(init.t)
+        self._fs[_F_FIRST_NONFIN:_F_FIRST_BEFORE + 1] = math.nan
+        self._cnt = np.zeros(len(COUNT_NAMES), dtype=np.int64)
+        self._gaps = np.zeros((100, 2))
+        self._fills = np.zeros(4, dtype=np.int64)
+        self._bases = np.zeros(4, dtype=np.int64)
+        n = int(expected_samples)
+        dur = expected_duration if expected_duration is not None else n / config.imu_rate
+        self._ep_rows = int(dur * config.cov_rate) + int(dur) + 8 if expected_duration is not None else 1024
+        self._out = _Blocks(W_OUT, n + 1)
+        self._ep = _Blocks(W_EP, self._ep_rows)
+        self._up = _Blocks(W_UP, max(int(dur) + 8, 64) if expected_duration is not None else 256)
+        self._gl = _Blocks(W_GL, max(int(dur) + 8, 64) if expected_duration is not None else 256)
+        self._gq = np.zeros((64, 13))
+        self._ght = np.zeros(2, dtype=np.int64)
+        self._gcnt = {'gnss_received': 0, 'gnss_nonfinite': 0, 'gnss_cov_fallback': 0,
+                      'gnss_out_of_order': 0, 'gnss_after_end': 0}
+        self._gnss_last_t = -math.inf
+        self._r_fallback = np.diag(np.asarray(config.gnss_sigma_ned) ** 2)
+        self._warned = set()
+        self._finished = None
+        self._smoothed = None
+        self._smoothed_cov = False
+
+    # --- input ------------------------------------------------------------------------------------
+    def _warn_once(self, key, msg):
+        if key not in self._warned:
+            self._warned.add(key)
+            log.warning('%s (reported once; see counts)', msg)
+
+    def add_gnss(self, t, lat, lon, h, cov_ned=None):
+        """Queue one antenna fix (t [s], lat/lon [rad], h [m], cov_ned (3, 3) [m^2] or None).
+
+        Returns False if the fix is rejected at once (non-finite, out of order, after finish)."""
+        self._gcnt['gnss_received'] += 1
+        if self._finished is not None:
+            self._gcnt['gnss_after_end'] += 1
+            return False
+        t, lat, lon, h = float(t), float(lat), float(lon), float(h)
+        if not all(map(math.isfinite, (t, lat, lon, h))):
+            self._gcnt['gnss_nonfinite'] += 1
+            self._warn_once('gnss_nonfinite', f'GNSS fix at t={t!r}: non-finite position, rejected')
+            return False
+        if t < self._gnss_last_t:
+            self._gcnt['gnss_out_of_order'] += 1
+            self._warn_once('gnss_order', f'GNSS fix at t={t!r} older than the previous fix '
+                                          f't={self._gnss_last_t!r}: rejected (feed fixes in stamp order)')
+            return False
+        self._gnss_last_t = t
+        r = self._check_cov(t, cov_ned)
+        if self._ght[1] >= self._gq.shape[0]:
+            live = self._gq[self._ght[0]:self._ght[1]]
+            grown = np.zeros((max(64, 2 * live.shape[0] + 1), 13))
+            grown[:live.shape[0]] = live
+            self._gq = grown
+            self._ght[:] = (0, live.shape[0])
+        row = self._gq[self._ght[1]]
+        row[0:4] = (t, lat, lon, h)
+        row[4:13] = r.ravel()
+        self._ght[1] += 1
+        return True
+
+    def _check_cov(self, t, cov):
+        if cov is not None:
+            r = np.asarray(cov, dtype=np.float64)
+            if r.shape == (3, 3) and np.all(np.isfinite(r)) and np.all(np.diag(r) > 0):
+                r = 0.5 * (r + r.T)
+                try:
+                    np.linalg.cholesky(r)
+                    return r
+                except np.linalg.LinAlgError:
+                    pass
+        self._gcnt['gnss_cov_fallback'] += 1
+        if cov is not None:
+            self._warn_once('gnss_cov', f'GNSS fix at t={t!r}: covariance not positive definite '
+                                        f'({np.asarray(cov).ravel().tolist()}); using gnss_sigma_ned = '
+                                        f'{list(self.config.gnss_sigma_ned)} m')
+        return self._r_fallback
+
+    def add_gnss_arrays(self, t, lat, lon, h, cov_ned=None):
+        """Queue many fixes; ``cov_ned`` (N, 3, 3), (N, 3) sigmas [m], or None."""
+        t = np.asarray(t, dtype=np.float64).ravel()
+        n = t.shape[0]
+        lat, lon, h = (np.broadcast_to(np.asarray(a, dtype=np.float64), (n,)) for a in (lat, lon, h))
+        if cov_ned is not None:
+            cov_ned = np.asarray(cov_ned, dtype=np.float64)
+            if cov_ned.shape == (n, 3):
+                cov_ned = np.einsum('ni,ij->nij', cov_ned ** 2, np.eye(3))
+            elif cov_ned.shape != (n, 3, 3):
+                raise ValueError(f'add_gnss_arrays: cov_ned must be (N, 3, 3) or sigmas (N, 3), got {cov_ned.shape}')
+        for k in range(n):
+            self.add_gnss(t[k], lat[k], lon[k], h[k], None if cov_ned is None else cov_ned[k])
+
+    def add_imu(self, t, dtheta, dvel):
+        """Process one IMU sample; returns True if it was accepted (then ``last`` is its solution)."""
+        before = self._cnt[_C_PROC]
+        self._run(np.array([float(t)]), np.asarray(dtheta, dtype=np.float64).reshape(1, 3),
+                  np.asarray(dvel, dtype=np.float64).reshape(1, 3))
+        return bool(self._cnt[_C_PROC] > before)
+
+    def add_imu_arrays(self, t, dtheta, dvel):
+        """Process a chunk of IMU samples: t (N,), dtheta/dvel (N, 3) FRD increments."""
+        t = np.ascontiguousarray(t, dtype=np.float64)
+        dth = np.ascontiguousarray(dtheta, dtype=np.float64)
+        dvl = np.ascontiguousarray(dvel, dtype=np.float64)
+        if t.ndim != 1 or dth.shape != (t.shape[0], 3) or dvl.shape != (t.shape[0], 3):
+            raise ValueError(f'add_imu_arrays: need t (N,), dtheta (N, 3), dvel (N, 3); got '
+                             f'{t.shape}, {dth.shape}, {dvl.shape}')
+        self._run(t, dth, dvl)
+
+    def _run(self, t, dth, dvl):
+        if self._finished is not None:
+            raise RuntimeError('GnssInsEkf: input after finish()')
+        i = 0
+        while True:
+            i, code = _forward_kernel(self._x, self._sens, self._p, self._phi, self._fs, self._cnt,
+                                      self._cfg, self._gaps, t, dth, dvl, i, self._gq, self._ght,
+                                      self._out.cur, self._ep.cur, self._up.cur, self._gl.cur,
+                                      self._fills, self._bases)
+            if code == _RUN_DONE:
+                break
+            j = code - 1
+            store = (self._out, self._ep, self._up, self._gl)[j]
+            rows = (65536, self._ep_rows, 256, max(256, 2 * int(self._ght[1] - self._ght[0]) + 2))[j]
+            store.roll(int(self._fills[j]), rows)
+            self._bases[j] += self._fills[j]
+            self._fills[j] = 0
+        self._report()
+
+    def _report(self):
+        c, fs = self._cnt, self._fs
+        if c[_C_NONFIN]:
+            self._warn_once('imu_nonfinite', f'IMU sample at t={fs[_F_FIRST_NONFIN]!r}: non-finite stamp '
+                                             f'or increment, rejected')
+        if c[_C_NONPOS]:
+            self._warn_once('imu_nonpos', f'IMU sample at t={fs[_F_FIRST_NONPOS]!r}: stamp not after the '
+                                          f'previous sample, rejected')
+        if c[_C_BEFORE]:
+            self._warn_once('imu_before', f'IMU sample at t={fs[_F_FIRST_BEFORE]!r}: before the initial '
+                                          f'state time t={fs[_F_T0]!r}, rejected')
+        if c[_C_GAPS]:
+            self._warn_once('imu_gap', f'IMU time gap of {fs[_F_GAPDT]:.6g} s ending at t={fs[_F_GAPFIRST]!r} '
+                                       f'(nominal {1.0 / self.config.imu_rate:.6g} s): propagated over the gap')
+        if c[_C_NOTPD]:
+            self._warn_once('cov', 'EKF covariance lost positive definiteness; repaired')
+
+    @property
+    def last(self):
+        """The latest forward solution row as a dict (t, lat, lon, h, v_ned, q_nb, std), or None."""
+        if self._cnt[_C_PROC] == 0:
+            return None
+        if self._fills[0] > 0:
+            r = self._out.cur[self._fills[0] - 1]
+        else:
+            r = self._out.done[-1][-1]
+        return dict(t=r[O_T], lat=r[O_NAV], lon=r[O_NAV + 1], h=r[O_NAV + 2], v_ned=r[O_NAV + 3:O_NAV + 6].copy(),
+                    q_nb=r[O_NAV + 6:O_NAV + 10].copy(), std=r[O_STD:O_STD + 9].copy())
+
+    @property
+    def counts(self):
+        """Counters (dict): IMU received/processed/rejected by reason, gaps, GNSS used/rejected by reason."""
+        d = {n: int(v) for n, v in zip(COUNT_NAMES, self._cnt)}
+        d.update(self._gcnt)
+        d['gnss_received'] = self._gcnt['gnss_received']
+        d['imu_rejected'] = (d['imu_rejected_nonfinite'] + d['imu_rejected_nonpositive_dt']
+                             + d['imu_rejected_before_init'])
+        d['gnss_rejected'] = (d['gnss_gated'] + d['gnss_bad_innovation_cov'] + d['gnss_late']
+                              + d['gnss_nonfinite'] + d['gnss_out_of_order'] + d['gnss_after_end'])
+        d['gnss_pending'] = int(self._ght[1] - self._ght[0])
+        return d
+
+    @property
+    def gaps(self):
+        """(G, 2) the first 100 IMU gaps: stamp at the end of the gap [s], length [s]."""
+        return self._gaps[:min(int(self._cnt[_C_GAPS]), self._gaps.shape[0])].copy()
+
+    # --- end of input -------------------------------------------------------------------------------
+    def finish(self):
+        """End of input: closes the last covariance interval (an epoch at the last sample) and
+        returns the forward :class:`Solution` (with ``gnss`` log and ``counts``)."""
+        if self._finished is not None:
+            return self._finished
+        if self._fs[_F_DTACC] > 0.0 and self._cnt[_C_PROC] > 0:
+            if self._fills[1] >= self._ep.cur.shape[0]:
+                self._ep.roll(int(self._fills[1]), 1)
+                self._bases[1] += self._fills[1]
+                self._fills[1] = 0
+            _finish_epoch(self._x, self._sens, self._p, self._phi, self._fs, self._cnt, self._cfg,
+                          self._gq, self._ght, self._ep.cur, self._up.cur, self._gl.cur,
+                          self._fills, self._bases)
+        pending = int(self._ght[1] - self._ght[0])
+        self._gcnt['gnss_after_end'] += pending
+        self._ght[0] = self._ght[1]
+        self.out = self._out.consolidate(int(self._fills[0]))
+        self.ep = self._ep.consolidate(int(self._fills[1]))
+        self.up = self._up.consolidate(int(self._fills[2]))
+        self.gl = self._gl.consolidate(int(self._fills[3]))
+        sens_std = np.sqrt(np.maximum(self._epoch_pplus_diag()[:, 9:], 0.0))
+        self._finished = Solution(self.out, self.ep[:, E_T], self.ep[:, E_SENS:E_SENS + 12], sens_std,
+                                  self.counts)
+        self._finished.gnss = GnssLog(self.gl)
+        if pending:
+            self._warn_once('gnss_end', f'{pending} GNSS fix(es) after the last IMU sample: not used')
+        return self._finished
+
+    def _epoch_pplus_diag(self):
+        idx = _diag_index()
+        d = self.ep[:, E_PM + idx].copy()
+        slot = self.ep[:, E_SLOT].astype(np.int64)
+        has = slot >= 0
+        d[has] = self.up[slot[has]][:, U_PP + idx]
+        return d
+
+    def epoch_covariance(self, which='plus'):
+        """(K, 21, 21) covariance at every epoch: 'plus' after the epoch's updates, 'minus' before."""
+        self._need_finished()
+        iu = np.triu_indices(21)
+        pk = self.ep[:, E_PM:E_PM + N_PACK].copy()
+        if which == 'plus':
+            slot = self.ep[:, E_SLOT].astype(np.int64)
+            has = slot >= 0
+            pk[has] = self.up[slot[has]][:, U_PP:U_PP + N_PACK]
+        elif which != 'minus':
+            raise ValueError(f"epoch_covariance: which must be 'plus' or 'minus', got {which!r}")
+        full = np.zeros((pk.shape[0], 21, 21))
+        full[:, iu[0], iu[1]] = pk
+        full[:, iu[1], iu[0]] = pk
+        return full
+
+    def epoch_sample_index(self):
+        """(K,) index of the IMU sample (row of the solution) of every covariance epoch."""
+        self._need_finished()
+        return self.ep[:, E_SAMPLE].astype(np.int64)
+
+    def _need_finished(self):
+        if self._finished is None:
+            raise RuntimeError('GnssInsEkf: call finish() first')
+
+    # --- smoother --------------------------------------------------------------------------------
+    def smooth(self, with_cov=True):
+        """RTS-smoothed :class:`Solution` on the same samples (calls ``finish()`` if needed).
+
+        ``with_cov``: also the smoothed covariance (its diagonal: ``std``, ``sensors_std``);
+        without it the ``std`` columns repeat the forward ones.  ``e_post`` (K, 21): the smoothed
+        error of the forward solution after each epoch's feedback."""
+        self.finish()
+        if self._smoothed is not None and (self._smoothed_cov or not with_cov):
+            return self._smoothed
+        k = self.ep.shape[0]
+        e_post = np.zeros((k, 21))
+        s_pre = np.zeros((k, 21))
+        ps_diag = np.zeros((k, 21)) if with_cov else np.zeros((1, 21))
+        if k:
+            bad = rts_backward(self.ep, self.up, with_cov, e_post, s_pre, ps_diag)
+            if bad:
+                log.warning('smoother: %d epoch(s) with a non positive definite P-; not smoothed there', bad)
+        sm = np.empty((self.out.shape[0], 20))
+        smooth_samples(self.ep, e_post, s_pre, ps_diag, with_cov, self.out, self._inv_tau, sm)
+        sens = self.ep[:, E_SENS:E_SENS + 12] + e_post[:, 9:21]
+        sens_std = np.sqrt(np.maximum(ps_diag[:, 9:21], 0.0)) if with_cov else self._finished.sensors_std
+        res = Solution(sm, self.ep[:, E_T], sens, sens_std, self.counts)
+        res.e_post = e_post
+        self._smoothed = res
+        self._smoothed_cov = with_cov
+        return res
+
+
+_DIAG_IDX = None
+
+
+def _diag_index():
+    global _DIAG_IDX
+    if _DIAG_IDX is None:
+        iu = np.triu_indices(21)
+        _DIAG_IDX = np.flatnonzero(iu[0] == iu[1])
+    return _DIAG_IDX
+
+
+class GnssLog:
+    """Per GNSS fix reaching the filter: ``t`` fix time, ``t_sample`` IMU sample it was processed
+    at, ``status`` (index into ``GNSS_STATUS``), ``nis``, ``z`` (N, 3) innovation INS - GNSS [m,
+    NED], ``r_diag`` (N, 3) measurement variances [m^2]."""
+
+    def __init__(self, gl):
+        self.t = gl[:, G_TFIX]
+        self.t_sample = gl[:, G_TSAMPLE]
+        self.status = gl[:, G_STATUS].astype(np.int64)
+        self.nis = gl[:, G_NIS]
+        self.z = gl[:, G_Z:G_Z + 3]
+        self.r_diag = gl[:, G_RDIAG:G_RDIAG + 3]
+
+    @property
+    def used(self):
+        return self.status == 0
+
+
+@njit(cache=True)
+def _finish_epoch(x, sens, p, phi, fs, cnt, cfg, gq, ght, ep, up, gl, fills, bases):
+    c = np.empty((3, 3))
+    q2dcm_into_nb(x[6:10], c)
+    w21 = np.empty((21, 21))
+    wq = np.empty((21, 21))
+    wt = np.empty((21, 21))
+    pht = np.empty((21, 3))
+    kk = np.empty((21, 3))
+    s3 = np.empty((3, 3))
+    l3 = np.empty((3, 3))
+    z = np.empty(3)
+    la = np.empty(3)
+    dx = np.empty(21)
+    u = np.empty(21)
+    ti = fs[_F_TPREV]
+    sample = float(cnt[_C_PROC] - 1)
+    h0 = ght[0]
+    ght[0] = ght[1]           # no fix is processed here (those after the last sample stay unused)
+    _epoch(x, sens, p, phi, fs, cnt, cfg, ti, ti, sample, gq, ght, ep, fills, bases, up, gl,
+           c, w21, wq, wt, pht, kk, s3, l3, z, la, dx, u)
+    ght[0] = h0
+
+
+def run(t, dtheta, dvel, gnss, imu, init, config=EkfConfig(), smooth=True, with_cov=True):
+    """Batch run over arrays: returns ``(filter, forward Solution, smoothed Solution or None)``.
+
+    ``gnss``: ``(t, lat, lon, h, cov_ned)`` with cov_ned (N, 3, 3), sigmas (N, 3) or None.  The
+    numbers are identical to feeding the same samples one at a time in stamp order.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    dur = float(t[-1] - t[0]) if t.shape[0] > 1 else 1.0
+    f = GnssInsEkf(imu, init, config, expected_samples=t.shape[0], expected_duration=dur)
+    if gnss is not None:
+        gt, glat, glon, gh, gcov = gnss
+        f.add_gnss_arrays(gt, glat, glon, gh, gcov)
+    f.add_imu_arrays(t, dtheta, dvel)
+    fwd = f.finish()
+    sm = f.smooth(with_cov=with_cov) if smooth else None
+    return f, fwd, sm
