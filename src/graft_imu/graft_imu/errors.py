@@ -183,6 +183,13 @@ def _as_rows(name, x, n=None):
     return a
 
 
+def _as_sample(name, x):
+    a = np.ascontiguousarray(x, dtype=np.float64)
+    if a.size != 3:
+        raise ValueError(f'{name}: expected 3 values (x, y, z), got shape {a.shape}')
+    return a.reshape(1, 3)
+
+
 def _as_vec(name, x):
     a = np.ascontiguousarray(x, dtype=np.float64)
     if a.ndim != 1:
@@ -274,8 +281,8 @@ class Grafter:
     # --- streaming path ---------------------------------------------------------------------------
     def step(self, dt, omega, f):
         """Graft one sample given its interval ``dt`` [s]; returns ``(omega', f')`` or None if dropped."""
-        w = np.ascontiguousarray(omega, dtype=np.float64).reshape(1, 3)
-        a = np.ascontiguousarray(f, dtype=np.float64).reshape(1, 3)
+        w = _as_sample('omega', omega)
+        a = _as_sample('f', f)
         dt = float(dt)
         if not math.isfinite(dt):
             return self._reject(_R_DT, f'with dt={dt!r}')
@@ -287,8 +294,8 @@ class Grafter:
 
     def push(self, t, omega, f):
         """Graft one sample stamped ``t`` [s] (interval end); returns ``(omega', f')`` or None if dropped."""
-        w = np.ascontiguousarray(omega, dtype=np.float64).reshape(1, 3)
-        a = np.ascontiguousarray(f, dtype=np.float64).reshape(1, 3)
+        w = _as_sample('omega', omega)
+        a = _as_sample('f', f)
         t = float(t)
         if not math.isfinite(t):
             return self._reject(_R_STAMP, f'at t={t!r}')

@@ -62,6 +62,10 @@ def test_unknown_class_and_bad_arguments_are_one_line_errors():
     g = Grafter('mems', 'all', 1)
     with pytest.raises(ValueError, match=r'omega: expected an array of shape \(3, 3\)'):
         g.graft_arrays(np.arange(3.0), np.zeros((3, 2)), np.zeros((3, 3)))
+    with pytest.raises(ValueError, match=r'f: expected 3 values'):
+        g.push(1.0, [0, 0, 0], [0, 0])
+    with pytest.raises(ValueError, match=r'omega: expected 3 values'):
+        g.step(0.01, np.zeros(4), [0, 0, 0])
     with pytest.raises(ValueError, match='t: expected a 1-D array'):
         g.graft_arrays(np.zeros((3, 1)), np.zeros((3, 3)), np.zeros((3, 3)))
 
