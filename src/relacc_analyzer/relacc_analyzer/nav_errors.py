@@ -140,11 +140,18 @@ class ErrorSeries:
 
 def _sorted_unique(tr):
     """Sort by stamp (stable), drop repeated stamps (keep the first); returns (traj, n_duplicates)."""
+    if np.all(np.diff(tr.stamp_ns) > 0):
+        return tr, 0
     order = np.argsort(tr.stamp_ns, kind='stable')
     s = tr.stamp_ns[order]
     keep = np.ones(s.size, dtype=bool)
     keep[1:] = s[1:] != s[:-1]
     return tr.take(order[keep]), int(s.size - keep.sum())
+
+
+def _subset(x, idx, n):
+    """``x[idx]`` for sorted unique indices into n items, without a copy when idx is all of them."""
+    return x if idx.size == n else (x.take(idx) if isinstance(x, Trajectory) else x[idx])
 
 
 def match_stamps(sol_ns, ref_ns, tolerance_ns=0):
@@ -174,32 +181,56 @@ def match_stamps(sol_ns, ref_ns, tolerance_ns=0):
     return i[sel], jj[sel]
 
 
-def _body_to_ref_ned(tr, c_ref_datum, orientation_frame):
-    """Attitude C_n(ref)<-b (M, 3, 3) and NED velocity in the reference point's frame (M, 3)."""
+def _attitude_velocity(tr, c_ref_datum, orientation_frame):
+    """Euler angles [rad] (M, 3) of the body w.r.t. the reference point's NED, and the NED velocity
+    (M, 3) in that frame, of the samples of ``tr``; ``c_ref_datum`` (M, 3, 3) = C_n(ref) <- n(datum)."""
     q_nb = frames.ros_to_q_nb(tr.orientation)  # body FRD w.r.t. the NED axes of the orientation frame
     v_ned = frames.body_flu_velocity_to_ned(tr.velocity, q_nb)
     c_nb = att.quat_to_dcm(q_nb)
     if orientation_frame == 'map':
         c_nb = c_ref_datum @ c_nb
         v_ned = np.einsum('...ij,...j->...i', c_ref_datum, v_ned)
-    return c_nb, v_ned
+    return att.dcm_to_euler(c_nb), v_ned
+
+
+class Reference:
+    """A reference trajectory prepared once for any number of comparisons: sorted and de-duplicated,
+    with the rotation ``C_n(ref) <- n(datum)`` of every sample and its attitude and velocity in its
+    own NED frame.  :func:`compute_errors` accepts it in place of a :class:`Trajectory`."""
+
+    def __init__(self, trajectory, datum, orientation_frame='map'):
+        if orientation_frame not in ('map', 'local'):
+            raise NavErrorsError(f"orientation_frame must be 'map' or 'local', got {orientation_frame!r}")
+        self.name = trajectory.name
+        self.received = len(trajectory)
+        self.datum = tuple(float(x) for x in datum)
+        self.orientation_frame = orientation_frame
+        self.trajectory, self.duplicates = _sorted_unique(trajectory)
+        lat, lon, _h = frames.map_to_geodetic(self.trajectory.position, self.datum)
+        self.c_ref_datum = earth.dcm_ecef_to_ned(lat, lon) @ earth.dcm_ecef_to_ned(*self.datum[:2]).T
+        self.euler, self.v_ned = _attitude_velocity(self.trajectory, self.c_ref_datum, orientation_frame)
 
 
 def compute_errors(solution, reference, datum, tolerance_ns=0, orientation_frame='map'):
-    """Errors of ``solution`` against ``reference`` (:class:`Trajectory` each); ``datum`` = origin of
-    ``map`` ``(lat, lon [rad], h [m])``.
+    """Errors of ``solution`` (:class:`Trajectory`) against ``reference`` (:class:`Trajectory`, or a
+    :class:`Reference` prepared for the same datum and orientation frame, to compare many solutions
+    against one reference); ``datum`` = origin of ``map`` ``(lat, lon [rad], h [m])``.
 
     ``orientation_frame='map'`` (the contract, REP-105) takes the orientation w.r.t. the ENU axes of
     ``map``; ``'local'`` takes it w.r.t. the local ENU axes at each sample's own position (what a
     producer that converts a local-level ``q_nb`` with ``frames.q_nb_to_ros`` alone delivers).
     """
-    if orientation_frame not in ('map', 'local'):
-        raise NavErrorsError(f"orientation_frame must be 'map' or 'local', got {orientation_frame!r}")
+    if not isinstance(reference, Reference):
+        reference = Reference(reference, datum, orientation_frame)
+    elif (reference.orientation_frame != orientation_frame
+          or not np.allclose(reference.datum, datum, rtol=0, atol=1e-12)):
+        raise NavErrorsError(f'{reference.name}: prepared for datum {reference.datum} and orientation '
+                             f'frame {reference.orientation_frame!r}, not {tuple(datum)} / {orientation_frame!r}')
     sol, dup_s = _sorted_unique(solution)
-    ref, dup_r = _sorted_unique(reference)
+    ref = reference.trajectory
     i, j = match_stamps(sol.stamp_ns, ref.stamp_ns, int(tolerance_ns))
-    cov = Coverage(len(solution), len(reference), int(i.size), len(sol) - int(i.size),
-                   len(ref) - int(i.size), dup_s, dup_r, int(tolerance_ns),
+    cov = Coverage(len(solution), reference.received, int(i.size), len(sol) - int(i.size),
+                   len(ref) - int(i.size), dup_s, reference.duplicates, int(tolerance_ns),
                    int(sol.stamp_ns[i[0]]) if i.size else None,
                    int(sol.stamp_ns[i[-1]]) if i.size else None)
     if i.size == 0:
@@ -207,16 +238,13 @@ def compute_errors(solution, reference, datum, tolerance_ns=0, orientation_frame
         raise NavErrorsError(f'no common stamps between {solution.name} ({len(sol)} samples, {span(sol)}) '
                              f'and {reference.name} ({len(ref)} samples, {span(ref)}) within '
                              f'{int(tolerance_ns)} ns')
-    s, r = sol.take(i), ref.take(j)
-    lat0, lon0, _h0 = datum
-    lat_r, lon_r, _h_r = frames.map_to_geodetic(r.position, datum)
-    # C_n(ref) <- n(datum) = C_ne(ref) C_ne(datum)^T
-    c_ref_datum = earth.dcm_ecef_to_ned(lat_r, lon_r) @ earth.dcm_ecef_to_ned(lat0, lon0).T
-    dpos = np.einsum('...ij,...j->...i', c_ref_datum, frames.enu_to_ned(s.position - r.position))
-    c_s, v_s = _body_to_ref_ned(s, c_ref_datum, orientation_frame)
-    c_r, v_r = _body_to_ref_ned(r, c_ref_datum, orientation_frame)
-    datt = att.euler_difference(att.dcm_to_euler(c_s), att.dcm_to_euler(c_r))
-    values = np.concatenate([dpos, v_s - v_r, np.degrees(datt)], axis=1)
+    s = _subset(sol, i, len(sol))
+    c_ref_datum = _subset(reference.c_ref_datum, j, len(ref))
+    dpos = np.einsum('...ij,...j->...i', c_ref_datum,
+                     frames.enu_to_ned(s.position - _subset(ref.position, j, len(ref))))
+    e_s, v_s = _attitude_velocity(s, c_ref_datum, orientation_frame)
+    datt = att.euler_difference(e_s, _subset(reference.euler, j, len(ref)))
+    values = np.concatenate([dpos, v_s - _subset(reference.v_ned, j, len(ref)), np.degrees(datt)], axis=1)
     return ErrorSeries(s.stamp_ns, values, cov)
 
 

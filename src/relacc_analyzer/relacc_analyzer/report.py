@@ -97,7 +97,8 @@ def select_clean_run(runs, clean_run=None):
 
 
 def analyze_run(info, reference, settings, ref_info=None):
-    """Errors, RMSE and ADEV of one run against ``reference`` (a Trajectory)."""
+    """Errors, RMSE and ADEV of one run against ``reference`` (a Trajectory, or a nav_errors.Reference
+    prepared from the run ``ref_info``)."""
     if ref_info is not None:
         if not _same_datum(info, ref_info):
             raise ReportError(f'{info.path}: datum {info.meta["datum"]} differs from the reference '
@@ -165,7 +166,11 @@ def analyze(paths, settings, progress=True):
     if settings.reference == 'clean':
         ref_info = select_clean_run(runs, settings.clean_run)
         _say(progress, f'[{PROG}] reference: clean run {ref_info.path} ({ref_info.label})')
-        reference = ref_info.load('solution')
+        try:
+            reference = ne.Reference(ref_info.load('solution'), ref_info.datum_rad,
+                                     ref_info.orientation_frame)
+        except ne.NavErrorsError as exc:
+            raise ReportError(f'{ref_info.path}: {exc}') from None
         todo = [r for r in runs if r.path.resolve() != ref_info.path.resolve()]
         ref_desc = f'smoothed solution of the clean run `{ref_info.path}` ({ref_info.label})'
     elif settings.reference == 'bag':

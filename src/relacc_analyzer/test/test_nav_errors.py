@@ -214,3 +214,22 @@ def test_trajectory_shape_errors_name_the_side():
                       np.zeros((2, 3)), name='solution')
     with pytest.raises(ne.NavErrorsError, match='integer'):
         ne.Trajectory(np.zeros(2), np.zeros((2, 3)), np.zeros((2, 4)), np.zeros((2, 3)))
+
+
+def test_prepared_reference_gives_the_same_errors_and_checks_its_datum():
+    far = (30.5 + 0.05, 114.3 - 0.1, 30.0)
+    cases = [(far, [0, 0, 0], [0.01 * k, -0.02, 0.003], [5.0, 1.0, 0.0], [5.0, 1.0 + 0.001 * k, 0.0],
+              [1.0, 2.0, 170.0 + 3 * k], [1.0, 2.0 + 0.01, 170.0 + 3 * k + 0.02]) for k in range(6)]
+    ref, sol = trajectories(cases)
+    prepared = ne.Reference(ref, DATUM)
+    part = sol.take(np.arange(2, 5))
+    for s in (sol, part):
+        a = ne.compute_errors(s, ref, DATUM)
+        b = ne.compute_errors(s, prepared, DATUM)
+        np.testing.assert_array_equal(a.values, b.values)
+        assert a.coverage == b.coverage
+    assert ne.compute_errors(part, prepared, DATUM).coverage.reference_unmatched == 3
+    with pytest.raises(ne.NavErrorsError, match='prepared for datum'):
+        ne.compute_errors(sol, prepared, (DATUM[0] + 1e-6, DATUM[1], DATUM[2]))
+    with pytest.raises(ne.NavErrorsError, match='prepared for datum'):
+        ne.compute_errors(sol, prepared, DATUM, orientation_frame='local')
