@@ -41,6 +41,14 @@ def _radii(lat):
     return rm, rn
 
 
+def _radii_dlat(lat):
+    s = np.sin(lat)
+    c = np.cos(lat)
+    w2 = 1.0 - E2 * s * s
+    w = np.sqrt(w2)
+    return 3.0 * A * (1.0 - E2) * E2 * s * c / (w2 * w2 * w), A * E2 * s * c / (w2 * w)
+
+
 def _gravity(lat, h):
     s2 = np.sin(lat) ** 2
     g0 = GAMMA_E * (1.0 + K_SOMIGLIANA * s2) / np.sqrt(1.0 - E2 * s2)
@@ -72,6 +80,11 @@ def radii(lat):
     lat: geodetic latitude [rad] (array-like).  Returns ``(R_M, R_N)`` [m], same shape as ``lat``.
     """
     return _radii(_f(lat))
+
+
+def radii_dlat(lat):
+    """Derivatives of the radii with respect to latitude: ``(dR_M/dlat, dR_N/dlat)`` [m/rad]."""
+    return _radii_dlat(_f(lat))
 
 
 def gravity(lat, h):

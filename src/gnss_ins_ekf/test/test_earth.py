@@ -50,6 +50,12 @@ def test_radii():
     x = earth.geodetic_to_ecef(lat, 0.0, 0.0)
     arc = np.sum(np.linalg.norm(np.diff(x, axis=0), axis=1))
     assert arc == pytest.approx(simpson(earth.radii(lat)[0], x=lat), rel=1e-10)
+    # derivatives with respect to latitude: central differences
+    for lat in [-1.2, 0.0, 0.4, 1.5]:
+        d = 1e-5
+        fd = (np.array(earth.radii(lat + d)) - np.array(earth.radii(lat - d))) / (2 * d)
+        assert np.allclose(earth.radii_dlat(lat), fd, rtol=1e-8, atol=1e-4)
+    assert earth.radii_dlat(0.5)[0] > 0 and earth.radii_dlat(-0.5)[1] < 0
     # prime vertical: parallel circle radius = R_N cos(lat)
     x = earth.geodetic_to_ecef(0.7, 0.0, 0.0)
     assert np.hypot(x[0], x[1]) == pytest.approx(earth.radii(0.7)[1] * np.cos(0.7), rel=1e-14)
