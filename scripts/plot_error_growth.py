@@ -26,7 +26,7 @@ import sys
 import numpy as np
 
 from gnss_ins_ekf import attitude as att
-from gnss_ins_ekf import earth
+from gnss_ins_ekf import earth, inverse
 from gnss_ins_ekf import strapdown as sd
 from graft_imu.errors import Grafter
 from graft_imu.grades import load_grade
@@ -39,10 +39,9 @@ def monte_carlo(grade, cls, seeds, rate, t_end, idx):
     """RMS over seeds and north/east of the horizontal position error at the samples ``idx``."""
     dt = 1.0 / rate
     n = int(round(t_end * rate)) + 1
-    t = np.arange(n) * dt
-    c_bn = att.euler_to_dcm(RPY).T
-    dth = np.tile(c_bn @ earth.earth_rate_ned(LAT) * dt, (n, 1))
-    dv = np.tile(-c_bn @ earth.gravity_ned(LAT, H) * dt, (n, 1))
+    grid = np.arange(-1, n) * dt
+    t = grid[1:]
+    dth, dv = inverse.static_increments(LAT, LON, H, RPY, grid)
     init = (LAT, LON, H, np.zeros(3), att.euler_to_quat(RPY))
     clean = sd.run_free_ins(t, dth, dv, init)
     ned0 = earth.geodetic_to_ned(clean.lat[idx], clean.lon[idx], clean.h[idx], LAT, LON, H)

@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 from gnss_ins_ekf import attitude as att
-from gnss_ins_ekf import earth
+from gnss_ins_ekf import earth, inverse
 from gnss_ins_ekf import strapdown as sd
 from graft_imu.errors import COMPONENTS, Grafter
 from graft_imu.grades import load_grade
@@ -45,12 +45,12 @@ TOL = 0.10
 
 
 def static_imu():
-    """Clean increments at rest (closed form from the core's earth model): earth rate and -g."""
+    """Clean increments at rest from the navigation core (earth rate and -g); row 0 is the interval
+    ending at t[0] (only the "previous sample" of the free INS), the run lasts T_END."""
     n = int(round(T_END * RATE)) + 1
-    c_bn = att.euler_to_dcm(RPY).T
-    dth = np.tile(c_bn @ earth.earth_rate_ned(LAT) * DT, (n, 1))
-    dv = np.tile(-c_bn @ earth.gravity_ned(LAT, H) * DT, (n, 1))
-    return 1000.0 + np.arange(n) * DT, dth, dv
+    grid = 1000.0 + np.arange(-1, n) * DT
+    dth, dv = inverse.static_increments(LAT, LON, H, RPY, grid)
+    return grid[1:], dth, dv
 
 
 T, DTH, DV = static_imu()
