@@ -355,13 +355,18 @@ class Grafter:
 
         May be called on consecutive chunks of one stream; the state carries over.
         """
+        t, omega, f, dt, reason = self._select(t, omega, f, 'omega', 'f')
+        return self._finish(dt, reason, omega, f, return_components)
+
+    def _select(self, t, a, b, name_a, name_b):
+        """Check shapes and accept samples by stamp (advances the stamp clock)."""
         t = _as_vec('t', t)
-        omega = _as_rows('omega', omega, t.shape[0])
-        f = _as_rows('f', f, t.shape[0])
-        finite = np.isfinite(omega).all(axis=1) & np.isfinite(f).all(axis=1)
+        a = _as_rows(name_a, a, t.shape[0])
+        b = _as_rows(name_b, b, t.shape[0])
+        finite = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
         dt, reason, self._t_prev, self._has_prev = _select_stamps(
             t, finite, self._t_prev, self._has_prev, self._first_dt)
-        return self._finish(dt, reason, omega, f, return_components)
+        return t, a, b, dt, reason
 
     def graft_increments(self, t, dtheta, dvel, return_components=False):
         """Increment form of ``graft_arrays``: dtheta [rad], dvel [m/s] (N, 3) over each interval.
@@ -369,12 +374,7 @@ class Grafter:
         The rates are increment / dt with the same dt the grafter uses; the result's ``omega`` and
         ``f`` fields hold the grafted **increments** (rate' * dt) of the kept samples.
         """
-        t = _as_vec('t', t)
-        dtheta = _as_rows('dtheta', dtheta, t.shape[0])
-        dvel = _as_rows('dvel', dvel, t.shape[0])
-        finite = np.isfinite(dtheta).all(axis=1) & np.isfinite(dvel).all(axis=1)
-        dt, reason, self._t_prev, self._has_prev = _select_stamps(
-            t, finite, self._t_prev, self._has_prev, self._first_dt)
+        t, dtheta, dvel, dt, reason = self._select(t, dtheta, dvel, 'dtheta', 'dvel')
         safe = np.where(reason == 0, dt, 1.0)[:, None]
         r = self._finish(dt, reason, dtheta / safe, dvel / safe, return_components)
         return r._replace(omega=r.omega * r.dt[:, None], f=r.f * r.dt[:, None])
