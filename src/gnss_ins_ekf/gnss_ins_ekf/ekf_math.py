@@ -299,10 +299,11 @@ def process_noise(phi, c, dens2, psd, dT, qc, t1, q):
     Continuous noise ``Qc'``: velocity ``C diag(VRW^2) C^T``, attitude ``C diag(ARW^2) C^T``
     (``dens2`` = (VRW^2 x3, ARW^2 x3)), sensor states ``psd`` (12,).  With ``D = phi - I``::
 
-        Q = Qc' dT + (D Qc' + Qc' D^T) dT / 2 + D Qc' D^T dT / 3
+        Q = Qc' dT + (D Qc' + Qc' D^T) dT / 2 + D Qc' D^T dT / 3 - (D^2 Qc' + Qc' D^2T) dT / 12
 
-    -- exact for a constant F up to second order in F dT (it gives V^2 dT^3 / 3 for the position
-    variance from VRW and g^2 N^2 dT^3 / 3 for the velocity variance from ARW).
+    -- the series of the exact integral for a constant F to third order in dT (e.g. V^2 dT^3 / 3 for
+    the position variance from VRW, g^2 N^2 dT^3 / 3 for the velocity variance from ARW); with D
+    accumulated over the actual samples it follows a varying F to the same order.
     """
     for i in range(21):
         for j in range(21):
@@ -317,7 +318,8 @@ def process_noise(phi, c, dens2, psd, dT, qc, t1, q):
                 qc[o + i, o + j] = s
     for d in range(12):
         qc[9 + d, 9 + d] = psd[d]
-    # t1 = D Qc'
+    # t1 = D Qc', t2 = D t1 = D^2 Qc'
+    t2 = np.empty((21, 21))
     for i in range(21):
         for j in range(21):
             s = 0.0
@@ -330,10 +332,19 @@ def process_noise(phi, c, dens2, psd, dT, qc, t1, q):
         for j in range(21):
             s = 0.0
             for k in range(21):
+                dik = phi[i, k] - (1.0 if i == k else 0.0)
+                if dik != 0.0:
+                    s += dik * t1[k, j]
+            t2[i, j] = s
+    for i in range(21):
+        for j in range(21):
+            s = 0.0
+            for k in range(21):
                 djk = phi[j, k] - (1.0 if j == k else 0.0)
                 if djk != 0.0:
                     s += t1[i, k] * djk
-            q[i, j] = qc[i, j] * dT + 0.5 * (t1[i, j] + t1[j, i]) * dT + s * dT / 3.0
+            q[i, j] = (qc[i, j] * dT + 0.5 * (t1[i, j] + t1[j, i]) * dT + s * dT / 3.0
+                       - (t2[i, j] + t2[j, i]) * dT / 12.0)
     symmetrize(q)
 
 
