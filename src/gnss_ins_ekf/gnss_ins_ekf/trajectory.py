@@ -167,9 +167,24 @@ class StaticTrajectory(_Base):
 
 
 # --- smooth steps (degree-9 "smootherstep", C^4 at both ends) ------------------------------------
-_S = np.polynomial.Polynomial([0, 0, 0, 0, 0, 126, -420, 540, -315, 70])
-_S1, _S2, _S3 = _S.deriv(1), _S.deriv(2), _S.deriv(3)
-_SI = _S.integ()          # integral from 0; _SI(1) = 1/2
+def _S(x):
+    """S(x) = 126x^5 - 420x^6 + 540x^7 - 315x^8 + 70x^9 (0 -> 1 on [0, 1])."""
+    return x ** 5 * (126.0 + x * (-420.0 + x * (540.0 + x * (-315.0 + 70.0 * x))))
+
+
+def _S1(x):
+    return 630.0 * (x * (1.0 - x)) ** 4
+
+
+def _S2(x):
+    return 2520.0 * (x * (1.0 - x)) ** 3 * (1.0 - 2.0 * x)
+
+
+def _SI(x):
+    """Integral of S from 0 to x; _SI(1) = 1/2."""
+    return x ** 6 * (21.0 + x * (-60.0 + x * (67.5 + x * (-35.0 + 7.0 * x))))
+
+
 S_PEAK = float(_S1(0.5))  # peak slope of the step (2.4609)
 
 
@@ -201,6 +216,17 @@ class _StepProfile:
 
     def breakpoints(self):
         return np.concatenate([self.ts, self.te])
+
+    def value(self, t):
+        """Value only (fast path for the position quadrature)."""
+        j = np.searchsorted(self.ts, t, side='right') - 1
+        out = np.full(t.shape, self.base)
+        m = j >= 0
+        jj = j[m]
+        tau = t[m] - self.ts[jj]
+        x = np.minimum(tau / self.T[jj], 1.0)
+        out[m] = np.where(x < 1.0, self.before[jj] + self.d[jj] * _S(x), self.after[jj])
+        return out
 
     def eval(self, t, integral=False):
         j = np.searchsorted(self.ts, t, side='right') - 1
@@ -329,8 +355,8 @@ class SyntheticDrive(_Base):
 
     # position quadrature -----------------------------------------------------------------------
     def _horizontal_rate(self, t):
-        s = self.speed.eval(t)[0]
-        c = self.course.eval(t)[0]
+        s = self.speed.value(t)
+        c = self.course.value(t)
         return s * np.cos(c), s * np.sin(c)
 
     def _build_knots(self):
