@@ -282,7 +282,11 @@ def write_outputs(out, results, ref_desc, ratios, settings, progress=True):
           f'{settings.band[0]:g}-{settings.band[1]:g} s; the closer to 1, the larger the impact', '']
     for (g, mode), by_class in grp.items():
         fgs = sorted({r.info.filter_grade for r in by_class.values()})
-        md += [f'## {g} grade, {mode}', '', f'Filter tuning: {", ".join(fgs)} grade.', '',
+        rates = sorted({r.info.rate_hz for r in by_class.values()})
+        span = max((r.coverage.last_ns - r.coverage.first_ns) / 1e9 for r in by_class.values())
+        md += [f'## {g} grade, {mode}', '',
+               f'Filter tuning: {", ".join(fgs)} grade; rate {", ".join(f"{x:g}" for x in rates)} Hz; '
+               f'compared span up to {span:.1f} s.', '',
                '### RMSE of the navigation errors (eq. 1)', '']
         md.append(_md_table(['class', *headers],
                             [[cls, *[sig4(x) for x in r.rmse]] for cls, r in by_class.items()]))
@@ -355,7 +359,7 @@ def build_parser():
                     'into report.md (RMSE tables like Tables IV/V, eq. 20 impact ratios like Figs. 8-12, '
                     'ADEV figures like Figs. 7/9), rmse.csv, adev.csv, ratios.csv and summary.json.',
         epilog='RUN_DIR is a run directory (with run.json) or a directory holding run directories. '
-               'Exit status: 0 ok, 2 bad input (one-line message), 130 interrupted.')
+               'Exit status: 0 ok, 2 bad input (one-line message), 1 internal error, 130 interrupted.')
     p.add_argument('runs', nargs='+', metavar='RUN_DIR', help='run or experiment directories')
     p.add_argument('-o', '--out', help='output directory (default: report/ inside the directory common '
                                        'to the inputs)')
