@@ -51,7 +51,7 @@ def increments(traj, t, n_gauss=4):
         raise ValueError(f'increments: need a 1-D grid of at least 2 times, got shape {t.shape}')
     if not np.all(np.diff(t) > 0):
         k = int(np.argmax(~(np.diff(t) > 0))) + 1
-        raise ValueError(f'increments: grid times must increase; t[{k}] = {t[k]!r} <= t[{k - 1}] = {t[k - 1]!r}')
+        raise ValueError(f'increments: grid times must increase; t[{k}] = {float(t[k])!r} <= t[{k - 1}] = {float(t[k - 1])!r}')
     bp = np.asarray(traj.breakpoints(), dtype=np.float64)
     bp = bp[(bp > t[0]) & (bp < t[-1])]
     if bp.size:

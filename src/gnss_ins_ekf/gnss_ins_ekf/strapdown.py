@@ -204,6 +204,8 @@ class Strapdown:
 
     def update(self, dtheta, dvel, dt):
         """Propagate over one sample interval: increments (3,) FRD [rad, m/s], dt [s] (> 0)."""
+        if not dt > 0.0:
+            raise ValueError(f'Strapdown.update: sample interval must be > 0 s, got {dt!r}')
         ins_step_nb(self.x, np.asarray(dtheta, dtype=np.float64), np.asarray(dvel, dtype=np.float64),
                     float(dt))
 
@@ -238,8 +240,15 @@ def run_free_ins(t, dtheta, dvel, init):
                          f'with N = len(t) = {t.shape[0]}')
     if t.shape[0] > 1 and not np.all(np.diff(t) > 0):
         k = int(np.argmax(~(np.diff(t) > 0))) + 1
-        raise ValueError(f'run_free_ins: stamps must increase; t[{k}] = {t[k]!r} <= t[{k - 1}] = {t[k - 1]!r}')
+        raise ValueError(f'run_free_ins: stamps must increase; t[{k}] = {float(t[k])!r} <= t[{k - 1}] = {float(t[k - 1])!r}')
+    bad = ~(np.isfinite(dth).all(-1) & np.isfinite(dv).all(-1))
+    if bad.any():
+        idx = np.argwhere(bad)[0]
+        raise ValueError(f'run_free_ins: non-finite increment at row {tuple(int(i) for i in idx)} '
+                         f'(stamp {float(t[idx[-1]])!r} s)')
     x0 = _init_state(init)
+    if not np.all(np.isfinite(x0)):
+        raise ValueError(f'run_free_ins: non-finite initial state {x0[:10]!r}')
     if dth.ndim == 2:
         out = np.empty((t.shape[0], 10))
         run_free_ins_nb(x0, t, dth, dv, out)

@@ -118,6 +118,14 @@ class LocalMap:
         return lat, lon, h, v, a, (sn, se, sn_d, se_d)
 
 
+def _check_finite(name, **arrays):
+    for key, a in arrays.items():
+        bad = ~np.isfinite(np.asarray(a, dtype=np.float64))
+        if bad.any():
+            k = int(np.argwhere(bad)[0][0])
+            raise ValueError(f'{name}: non-finite {key} at row {k}')
+
+
 class _Base:
     """Common conveniences on top of ``state(t)``."""
     t_start = -np.inf
@@ -131,7 +139,7 @@ class _Base:
         t = np.atleast_1d(np.asarray(t, dtype=np.float64))
         if t.size and (np.min(t) < self.t_start - 1e-9 or np.max(t) > self.t_end + 1e-9):
             bad = t[(t < self.t_start - 1e-9) | (t > self.t_end + 1e-9)][0]
-            raise ValueError(f'{type(self).__name__}: time {bad!r} s outside the trajectory '
+            raise ValueError(f'{type(self).__name__}: time {float(bad)!r} s outside the trajectory '
                              f'[{self.t_start!r}, {self.t_end!r}] s')
         if not np.all(np.isfinite(t)):
             raise ValueError(f'{type(self).__name__}: non-finite time in query')
@@ -472,11 +480,12 @@ class SplineTrajectory(_Base):
         t = np.asarray(t, dtype=np.float64)
         lat, lon, h = (np.asarray(x, dtype=np.float64) for x in (lat, lon, h))
         n = t.shape[0]
+        _check_finite('SplineTrajectory', t=t, lat=lat, lon=lon, h=h, sigma=sigma)
         if n < 8:
             raise ValueError(f'SplineTrajectory: need at least 8 fixes, got {n}')
         if not np.all(np.diff(t) > 0):
             k = int(np.argmax(~(np.diff(t) > 0))) + 1
-            raise ValueError(f'SplineTrajectory: fix times must increase; t[{k}] = {t[k]!r} <= {t[k - 1]!r}')
+            raise ValueError(f'SplineTrajectory: fix times must increase; t[{k}] = {float(t[k])!r} <= {float(t[k - 1])!r}')
         sig = np.asarray(sigma, dtype=np.float64)
         if sig.ndim == 0:
             sig = np.full((n, 3), float(sig))
@@ -587,11 +596,12 @@ class TabulatedPVA(_Base):
     def __init__(self, t, lat, lon, h, v_ned, roll, pitch, yaw):
         t = np.asarray(t, dtype=np.float64)
         n = t.shape[0]
+        _check_finite('TabulatedPVA', t=t, lat=lat, lon=lon, h=h, v_ned=v_ned, roll=roll, pitch=pitch, yaw=yaw)
         if n < 4:
             raise ValueError(f'TabulatedPVA: need at least 4 rows, got {n}')
         if not np.all(np.diff(t) > 0):
             k = int(np.argmax(~(np.diff(t) > 0))) + 1
-            raise ValueError(f'TabulatedPVA: times must increase; t[{k}] = {t[k]!r} <= {t[k - 1]!r}')
+            raise ValueError(f'TabulatedPVA: times must increase; t[{k}] = {float(t[k])!r} <= {float(t[k - 1])!r}')
         lat, lon, h = (np.asarray(x, dtype=np.float64) for x in (lat, lon, h))
         v = np.asarray(v_ned, dtype=np.float64).reshape(n, 3)
         self.t_start, self.t_end = float(t[0]), float(t[-1])

@@ -78,3 +78,9 @@ def test_bad_input_messages():
     t2[4] = t2[3]
     with pytest.raises(ValueError, match=r't\[4\]'):
         sd.run_free_ins(t2, dth, dv, init)
+    dv2 = dv.copy()
+    dv2[6, 1] = np.nan
+    with pytest.raises(ValueError, match=r'non-finite increment at row \(6,\) \(stamp 0.03'):
+        sd.run_free_ins(t, dth, dv2, init)
+    with pytest.raises(ValueError, match='interval must be > 0'):
+        sd.Strapdown(*init).update(dth[0], dv[0], 0.0)

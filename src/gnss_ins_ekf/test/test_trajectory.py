@@ -143,6 +143,8 @@ def test_tabulated_pva(drive):
     rng = np.random.default_rng(1)
     t = _away_from(tab.breakpoints(), rng.uniform(101.0, 219.0, 100), 0.0095)
     check_derivatives(tab, t, h=0.003)
+    with pytest.raises(ValueError, match='non-finite yaw at row 0'):
+        tj.TabulatedPVA(tt, s.lat, s.lon, s.h, s.v_ned, s.rpy[:, 0], s.rpy[:, 1], s.rpy[:, 2] * np.inf)
 
 
 def test_spline_trajectory_synthetic(drive):
@@ -168,6 +170,8 @@ def test_spline_trajectory_synthetic(drive):
     assert np.degrees(np.max(np.abs(a.rpy[:, 0]))) > 1.0   # coordinated turn does bank
     with pytest.raises(ValueError, match='fix times must increase'):
         tj.SplineTrajectory(tf[::-1], la, lo, hh, 0.01)
+    with pytest.raises(ValueError, match='non-finite h at row 3'):
+        tj.SplineTrajectory(tf, la, lo, np.where(np.arange(tf.size) == 3, np.nan, hh), 0.01)
     with pytest.raises(ValueError, match='faster than v_min'):
         tj.SplineTrajectory(tf[:20], la[:1].repeat(20), lo[:1].repeat(20), hh[:1].repeat(20), 0.01)
 
