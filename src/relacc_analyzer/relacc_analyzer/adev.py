@@ -48,6 +48,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from numba import njit
 
 DEFAULT_BAND = (0.005, 1.0)
 DEFAULT_MIN_CLUSTERS = 9
@@ -157,64 +158,54 @@ def _sums_allantools(y, rate, m):
     return wsum, nsum
 
 
-_NB_KERNELS = None
+# sums of squared second differences of the phase ``x`` per factor; only re-association is allowed
+# (a vectorised sum), NaN never reaches the dense kernel
+@njit(cache=True, fastmath={'reassoc', 'contract'})
+def _nb_dense(x, m):
+    out = np.zeros(m.shape[0])
+    for k in range(m.shape[0]):
+        mm = m[k]
+        s = 0.0
+        for j in range(x.shape[0] - 2 * mm):
+            d = x[j + 2 * mm] - 2.0 * x[j + mm] + x[j]
+            s += d * d
+        out[k] = s
+    return out
 
 
-def _numba_kernels():
-    """(dense, masked) kernels: sums of squared second differences of the phase ``x`` per factor."""
-    global _NB_KERNELS
-    if _NB_KERNELS is None:
-        from numba import njit
-
-        # only re-association (vectorised sum): NaN never reaches these kernels
-        @njit(cache=True, fastmath={'reassoc', 'contract'})
-        def dense(x, m):
-            out = np.zeros(m.shape[0])
-            for k in range(m.shape[0]):
-                mm = m[k]
-                s = 0.0
-                for j in range(x.shape[0] - 2 * mm):
-                    d = x[j + 2 * mm] - 2.0 * x[j + mm] + x[j]
-                    s += d * d
-                out[k] = s
-            return out
-
-        @njit(cache=True)
-        def masked(x, bad, m):
-            out = np.zeros(m.shape[0])
-            cnt = np.zeros(m.shape[0], dtype=np.int64)
-            for k in range(m.shape[0]):
-                mm = m[k]
-                s = 0.0
-                c = 0
-                for j in range(x.shape[0] - 2 * mm):
-                    if bad[j + 2 * mm] == bad[j]:
-                        d = x[j + 2 * mm] - 2.0 * x[j + mm] + x[j]
-                        s += d * d
-                        c += 1
-                out[k] = s
-                cnt[k] = c
-            return out, cnt
-
-        _NB_KERNELS = (dense, masked)
-    return _NB_KERNELS
+@njit(cache=True)
+def _nb_masked(x, bad, m):
+    """As :func:`_nb_dense`, skipping windows with a NaN (``bad`` = cumulative NaN count)."""
+    out = np.zeros(m.shape[0])
+    cnt = np.zeros(m.shape[0], dtype=np.int64)
+    for k in range(m.shape[0]):
+        mm = m[k]
+        s = 0.0
+        c = 0
+        for j in range(x.shape[0] - 2 * mm):
+            if bad[j + 2 * mm] == bad[j]:
+                d = x[j + 2 * mm] - 2.0 * x[j + mm] + x[j]
+                s += d * d
+                c += 1
+        out[k] = s
+        cnt[k] = c
+    return out, cnt
 
 
 def _sums_numba(y, rate, m):
     """Same estimator as :func:`_sums_allantools`: phase ``x`` = cumulative sum of the mean-free
     series (NaN samples contribute nothing), windows containing a NaN skipped."""
-    dense, masked = _numba_kernels()
     ok = np.isfinite(y)
     x = np.zeros(y.size + 1)
     if ok.all():
         np.cumsum(y - y.mean(), out=x[1:])
-        s = dense(x, m)
+        s = _nb_dense(x, m)
         n = np.maximum(y.size + 1 - 2 * m, 0)
     else:
         yv = np.where(ok, y - (y[ok].mean() if ok.any() else 0.0), 0.0)
         np.cumsum(yv, out=x[1:])
         bad = np.concatenate(([0], np.cumsum(~ok)))
-        s, n = masked(x, bad, m)
+        s, n = _nb_masked(x, bad, m)
     return s / (2.0 * m.astype(np.float64) ** 2), n
 
 
