@@ -11,8 +11,9 @@ covariance) or None.
 
 Processing, per accepted IMU sample: compensation ``(inc - b dt) / (1 + s)`` with the current
 sensor estimates, mechanization (``strapdown.ins_step_nb``), accumulation of the transition matrix
-``Phi <- (I + F dt) Phi``.  The covariance is propagated only at *covariance epochs*: on the time
-grid ``k / cov_rate`` and at every IMU sample that processes a GNSS fix, with ``P <- Phi P Phi^T +
+``Phi <- (I + F dt) Phi``.  The covariance is propagated only at *covariance epochs*: at the first
+IMU sample at or after each time of the absolute grid ``k / cov_rate`` (so 1 Hz fixes on whole
+seconds fall on grid epochs) and at every IMU sample that processes a GNSS fix, with ``P <- Phi P Phi^T +
 Q`` (``ekf_math.process_noise``).  A fix stamped ``t_f`` is processed at the IMU sample whose
 interval ``(t_prev, t]`` contains it, with the INS antenna position moved back to ``t_f`` along the
 velocity (exact for the synthetic fixes on IMU stamps, and first order within one IMU interval
@@ -160,7 +161,7 @@ def _epoch(x, sens, p, phi, fs, cnt, cfg, ti, t_before, sample, gq, ght, ep, fil
     per = cfg[_K_PERIOD]
     if per > 0.0:
         n = fs[_F_GRIDN]
-        while fs[_F_T0] + n * per <= ti + _EPS_T:
+        while n * per <= ti + _EPS_T:
             n += 1.0
         fs[_F_GRIDN] = n
     fills[1] += 1
@@ -243,7 +244,7 @@ def _forward_kernel(x, sens, p, phi, fs, cnt, cfg, gaps, t, dth, dvl, i0, gq, gh
                 x[16] = dt_nom
                 fs[_F_STARTED] = 1.0
                 fs[_F_TPREV] = ti
-                fs[_F_GRIDN] = 1.0
+                fs[_F_GRIDN] = math.floor(ti / per + 1e-6) + 1.0 if per > 0.0 else 0.0
                 fs[_F_DTACC] = 0.0
                 q2dcm_into_nb(x[6:10], c)
                 _epoch(x, sens, p, phi, fs, cnt, cfg, ti, ti, sample, gq, ght, ep, fills, bases, up, gl,
@@ -259,7 +260,7 @@ def _forward_kernel(x, sens, p, phi, fs, cnt, cfg, gaps, t, dth, dvl, i0, gq, gh
                 continue
             fs[_F_STARTED] = 1.0
             fs[_F_TPREV] = t0
-            fs[_F_GRIDN] = 1.0
+            fs[_F_GRIDN] = math.floor(t0 / per + 1e-6) + 1.0 if per > 0.0 else 0.0
             fs[_F_FORCE] = 1.0
             x[16] = 0.0
         t_before = fs[_F_TPREV]
@@ -294,7 +295,7 @@ def _forward_kernel(x, sens, p, phi, fs, cnt, cfg, gaps, t, dth, dvl, i0, gq, gh
         due = fs[_F_FORCE] != 0.0
         if ght[0] < ght[1] and gq[ght[0], 0] <= ti + _EPS_T:
             due = True
-        if per > 0.0 and ti >= fs[_F_T0] + fs[_F_GRIDN] * per - _EPS_T:
+        if per > 0.0 and ti >= fs[_F_GRIDN] * per - _EPS_T:
             due = True
         if due:
             fs[_F_FORCE] = 0.0
@@ -310,9 +311,12 @@ def _forward_kernel(x, sens, p, phi, fs, cnt, cfg, gaps, t, dth, dvl, i0, gq, gh
 # Python API
 # ==================================================================================================
 def _vec3(name, x):
-    a = np.array(np.broadcast_to(np.asarray(x, dtype=np.float64), (3,)))
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f'{name}: expected 3 finite numbers, got {x!r}')
+    try:
+        a = np.array(np.broadcast_to(np.asarray(x, dtype=np.float64), (3,)))
+    except (ValueError, TypeError):
+        a = None
+    if a is None or not np.all(np.isfinite(a)):
+        raise ValueError(f'{name}: expected 3 finite numbers (or one for all axes), got {x!r}')
     return a
 
 

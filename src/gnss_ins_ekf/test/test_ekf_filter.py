@@ -39,10 +39,11 @@ class Scenario:
     def errors(self, sol):
         """(N, 9): NED position [m], velocity [m/s], roll/pitch/yaw [deg] of a solution."""
         tr = self.truth
-        n = len(sol)
-        ned = earth.geodetic_to_ned(sol.lat, sol.lon, sol.h, tr.lat[:n], tr.lon[:n], tr.h[:n])
-        dv = sol.v_ned - tr.v_ned[:n]
-        da = np.degrees(att.euler_difference(sol.rpy, tr.rpy[:n]))
+        n = np.searchsorted(self.t, sol.t)
+        assert np.array_equal(self.t[n], sol.t)
+        ned = earth.geodetic_to_ned(sol.lat, sol.lon, sol.h, tr.lat[n], tr.lon[n], tr.h[n])
+        dv = sol.v_ned - tr.v_ned[n]
+        da = np.degrees(att.euler_difference(sol.rpy, tr.rpy[n]))
         return np.concatenate([ned, dv, da], 1)
 
 
@@ -194,3 +195,175 @@ def test_scale_factors_converge_on_the_turning_drive(drive):
     err = np.abs(fwd.sensors[-1, [8, 9, 10]] - np.r_[sg, sa][[2, 3, 4]])
     assert np.all(err < 3 * fwd.sensors_std[-1, [8, 9, 10]])
     assert np.all(fwd.sensors_std[-1, [8, 9, 10]] < 0.8 * fwd.sensors_std[0, [8, 9, 10]])
+
+
+# ==================================================================================================
+# bad input: counted rejections, one warning per kind, never a traceback or a silent wrong result
+# ==================================================================================================
+@pytest.fixture(scope='module')
+def short():
+    """3 min drive, tactical errors (random-constant biases at 1 sigma + white noise), 1 cm GNSS."""
+    s = Scenario(2, 180.0)
+    rng = np.random.default_rng(11)
+    tac = TABLE_III['tactical']
+    bg = rng.standard_normal(3) * tac['gbias']
+    ba = rng.standard_normal(3) * tac['abias']
+    s.dth = s.dth + bg / RATE + rng.standard_normal(s.dth.shape) * tac['arw'] * np.sqrt(1 / RATE)
+    s.dvl = s.dvl + ba / RATE + rng.standard_normal(s.dvl.shape) * tac['vrw'] * np.sqrt(1 / RATE)
+    s.imu = ImuModel.table3('tactical')
+    return s
+
+
+def _run_short(s, fixes=None, dth=None, dvl=None, t=None, **kw):
+    return ekf.run(s.t if t is None else t, s.dth if dth is None else dth, s.dvl if dvl is None else dvl,
+                   s.fixes(0.01) if fixes is None else fixes, s.imu, s.init(), _cfg(), **kw)
+
+
+def _warnings(caplog):
+    return [r.getMessage() for r in caplog.records if r.name == 'gnss_ins_ekf.ekf']
+
+
+def test_gnss_outlier_is_gated_counted_and_ignored(short, caplog):
+    gt, glat, glon, gh, gs = short.fixes(0.01)
+    k = 90
+    rm, _ = earth.radii(glat[k])
+    bad = glat.copy()
+    bad[k] += 10.0 / (rm + gh[k])                      # 10 m north
+    f1, fwd1, _ = _run_short(short, (gt, bad, glon, gh, gs), smooth=False)
+    keep = np.arange(gt.size) != k
+    f2, fwd2, _ = _run_short(short, (gt[keep], glat[keep], glon[keep], gh[keep], gs[keep]), smooth=False)
+    c = f1.counts
+    assert c['gnss_gated'] == 1 and c['gnss_used'] == gt.size - 1 and c['gnss_rejected'] == 1
+    log = fwd1.gnss
+    assert log.status[k] == 1 and log.nis[k] > 1e4 and log.t[k] == gt[k]
+    # rejected = not used at all: the solution equals the run without that fix, bit for bit
+    for fld in ('lat', 'lon', 'h', 'v_ned', 'q_nb', 'std'):
+        assert np.array_equal(getattr(fwd1, fld), getattr(fwd2, fld))
+
+
+def test_gnss_outage_bridged_with_growing_covariance(short):
+    gt, glat, glon, gh, gs = short.fixes(0.01)
+    t0 = short.t[0]
+    out = (gt > t0 + 60.0) & (gt < t0 + 120.0)
+    keep = ~out
+    f, fwd, sm = _run_short(short, (gt[keep], glat[keep], glon[keep], gh[keep], gs[keep]))
+    assert f.counts['gnss_used'] == keep.sum()
+    tt = fwd.t - t0
+    inside = (tt > 60.0) & (tt < 120.0)
+    sig = np.linalg.norm(fwd.pos_std, axis=1)
+    s_in = sig[inside]
+    assert np.all(np.diff(s_in) >= -1e-12)                     # grows monotonically through the outage
+    before = sig[np.searchsorted(tt, 59.9)]
+    assert s_in[-1] > 20 * before
+    e = short.errors(fwd)
+    assert np.all(np.abs(e[inside, :3]) < 3.5 * fwd.pos_std[inside] + 0.01)   # bridged consistently
+    after = tt > 150.0
+    assert np.abs(e[after, :3]).max() < 0.05                   # reconverged after the outage
+    es = short.errors(sm)
+    assert np.all(_rmse(es[inside, :3]) < 0.5 * _rmse(e[inside, :3]))  # the smoother bridges it better
+    assert np.all(sm.pos_std[inside] < fwd.pos_std[inside] + 1e-12)
+    p_plus = f.epoch_covariance('plus')
+    p_minus = f.epoch_covariance('minus')
+    for p in (p_plus, p_minus):                                # SPD everywhere (checked, not assumed)
+        assert np.array_equal(p, np.swapaxes(p, 1, 2))
+        assert np.linalg.eigvalsh(p).min() > 0
+    assert f.counts['cov_not_pd'] == 0
+
+
+def test_nan_imu_sample_rejected_and_counted(short, caplog):
+    k = 5000
+    t, dth, dvl = short.t.copy(), short.dth.copy(), short.dvl.copy()
+    dth[k, 1] = np.nan
+    # the next sample's increment as a node forms it: mean rate times the actual interval (2 dt)
+    dth[k + 1] *= 2.0
+    dvl[k + 1] *= 2.0
+    caplog.set_level('WARNING')
+    f, fwd, sm = _run_short(short, t=t, dth=dth, dvl=dvl)
+    c = f.counts
+    assert c['imu_rejected_nonfinite'] == 1 and c['imu_rejected'] == 1
+    assert c['imu_received'] == t.size and c['imu_processed'] == t.size - 1
+    assert len(fwd) == t.size - 1 and t[k] not in fwd.t
+    assert c['imu_gaps'] == 1 and np.allclose(f.gaps, [[t[k + 1], 2 / RATE]])
+    msgs = _warnings(caplog)
+    assert sum('non-finite' in m for m in msgs) == 1 and any(repr(float(t[k])) in m for m in msgs)
+    keep = np.arange(t.size) != k
+    e = short.errors(fwd)
+    e_ref = short.errors(_run_short(short, smooth=False)[1])[keep]
+    assert np.abs(e[:, :3] - e_ref[:, :3]).max() < 1e-3
+    assert np.all(np.isfinite(sm.lat))
+
+
+def test_imu_time_gap_reported_and_propagated(short, caplog):
+    k, m = 8000, 20                                      # drop 20 samples (0.1 s)
+    t = np.delete(short.t, np.s_[k:k + m])
+    dth = np.delete(short.dth, np.s_[k:k + m], axis=0)
+    dvl = np.delete(short.dvl, np.s_[k:k + m], axis=0)
+    dth[k] *= m + 1                                       # constant-rate increment over the gap
+    dvl[k] *= m + 1
+    caplog.set_level('WARNING')
+    f, fwd, _ = _run_short(short, t=t, dth=dth, dvl=dvl, smooth=False)
+    assert f.counts['imu_gaps'] == 1 and f.counts['imu_rejected'] == 0
+    assert np.allclose(f.gaps, [[t[k], (m + 1) / RATE]])
+    assert sum('gap' in msg for msg in _warnings(caplog)) == 1
+    n = np.searchsorted(short.t, fwd.t)
+    tr = short.truth
+    ned = earth.geodetic_to_ned(fwd.lat, fwd.lon, fwd.h, tr.lat[n], tr.lon[n], tr.h[n])
+    assert np.abs(ned).max() < 0.05
+
+
+def test_zero_or_negative_fix_covariance_falls_back_with_one_warning(short, caplog):
+    gt, glat, glon, gh, gs = short.fixes(0.01)
+    cov = np.zeros((gt.size, 3, 3))
+    cov[::2] = -np.eye(3) * 1e-4
+    caplog.set_level('WARNING')
+    f1, fwd1, _ = _run_short(short, (gt, glat, glon, gh, cov), smooth=False)
+    f2, fwd2, _ = _run_short(short, (gt, glat, glon, gh, None), smooth=False)
+    assert f1.counts['gnss_cov_fallback'] == gt.size and f1.counts['gnss_used'] == gt.size
+    assert sum('covariance not positive definite' in m for m in _warnings(caplog)) == 1
+    assert np.allclose(fwd1.gnss.r_diag, 0.01 ** 2)
+    assert np.array_equal(fwd1.lat, fwd2.lat) and np.array_equal(fwd1.q_nb, fwd2.q_nb)
+
+
+def test_stream_errors_counted(short, caplog):
+    """Duplicate stamp, samples before the initial time, a late fix, an out-of-order fix, a non-finite
+    fix and a fix after the last sample: all counted; received = processed + rejected."""
+    caplog.set_level('WARNING')
+    s = short
+    f = ekf.GnssInsEkf(s.imu, s.init(), _cfg())
+    gt, glat, glon, gh, gs = s.fixes(0.01)
+    f.add_imu(s.t[0] - 1.0, s.dth[0], s.dvl[0])               # before the initial state's time
+    for i in range(400):
+        f.add_imu(s.t[i], s.dth[i], s.dvl[i])
+    f.add_imu(s.t[399], s.dth[399], s.dvl[399])             # duplicate stamp
+    f.add_gnss(gt[0], glat[0], glon[0], gh[0])              # 1.0 s: older than the current interval
+    assert not f.add_gnss(gt[1], np.nan, glon[1], gh[1])    # non-finite
+    f.add_gnss(gt[2], glat[2], glon[2], gh[2])
+    assert not f.add_gnss(gt[1], glat[1], glon[1], gh[1])   # out of order
+    for i in range(400, 800):
+        f.add_imu(s.t[i], s.dth[i], s.dvl[i])
+    f.add_gnss(s.t[799] + 10.0, glat[3], glon[3], gh[3])    # after the last sample
+    f.finish()
+    c = f.counts
+    assert c['imu_rejected_before_init'] == 1 and c['imu_rejected_nonpositive_dt'] == 1
+    assert c['imu_received'] == 802 and c['imu_processed'] == 800
+    assert c['imu_received'] == c['imu_processed'] + c['imu_rejected']
+    assert c['gnss_late'] == 1 and c['gnss_nonfinite'] == 1 and c['gnss_out_of_order'] == 1
+    assert c['gnss_after_end'] == 1 and c['gnss_used'] == 1 and c['gnss_received'] == 5
+    assert c['gnss_received'] == c['gnss_used'] + c['gnss_rejected']
+    msgs = _warnings(caplog)
+    assert len(msgs) == len(set(msgs)) and len(msgs) >= 5
+
+
+def test_bad_arguments_raise_one_line_errors(short):
+    for kw in (dict(imu_rate=0.0), dict(cov_rate=-1.0), dict(gate_probability=0.0), dict(lever_arm=(1, 2)),
+               dict(gnss_sigma_ned=(0.0, 0.1, 0.1))):
+        with pytest.raises(ValueError) as ei:
+            ekf.EkfConfig(**kw)
+        assert '\n' not in str(ei.value) and 'EkfConfig.' in str(ei.value)
+    with pytest.raises(ValueError, match='InitialState'):
+        ekf.GnssInsEkf(short.imu, ekf.InitialState(0.5, 0.1, 0.0, (0, 0, 0), (1.0, 0.1, 0, 0)))
+    f = ekf.GnssInsEkf(short.imu, short.init())
+    with pytest.raises(ValueError, match='add_imu_arrays'):
+        f.add_imu_arrays(short.t[:10], short.dth[:9], short.dvl[:10])
+    with pytest.raises(ValueError, match='unknown parameter'):
+        ekf.EkfConfig.from_dict({'lever': [0, 0, 0]})
