@@ -370,6 +370,31 @@ class EkfConfig:
             raise ValueError(f'EkfConfig: unknown parameter(s) {", ".join(bad)} (valid: {", ".join(sorted(names))})')
         return cls(**{k: (tuple(v) if isinstance(v, (list, tuple, np.ndarray)) else v) for k, v in d.items()})
 
+    @classmethod
+    def from_yaml(cls, path):
+        """Read a ROS 2 parameter file (``config/ekf.yaml`` layout): returns ``(config, other)`` with
+        ``other`` the parameters that are not EkfConfig fields (e.g. ``grade``, ``smooth``)."""
+        import yaml
+        try:
+            with open(path, encoding='utf-8') as fh:
+                doc = yaml.safe_load(fh)
+        except (OSError, yaml.YAMLError) as exc:
+            raise ValueError(f'{path}: cannot read EKF parameters: {exc}'.replace('\n', ' ')) from None
+        params = None
+        if isinstance(doc, dict):
+            for node in doc.values():
+                if isinstance(node, dict) and isinstance(node.get('ros__parameters'), dict):
+                    params = node['ros__parameters']
+                    break
+        if params is None:
+            raise ValueError(f'{path}: no "<node>: ros__parameters:" mapping found')
+        names = {f.name for f in dataclasses.fields(cls)}
+        try:
+            cfg = cls.from_dict({k: v for k, v in params.items() if k in names})
+        except ValueError as exc:
+            raise ValueError(f'{path}: {exc}') from None
+        return cfg, {k: v for k, v in params.items() if k not in names}
+
     @property
     def gate_threshold(self):
         """Chi-square (3 dof) NIS threshold of ``gate_probability`` (inf when 1)."""
