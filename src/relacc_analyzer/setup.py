@@ -24,7 +24,8 @@ setup(
     entry_points={
         'console_scripts': [
             'relacc-report = relacc_analyzer.report:main',
-            'analyzer_node = relacc_analyzer.analyzer_node:main'
+            'analyzer_node = relacc_analyzer.analyzer_node:main',
+            'relacc-experiment = relacc_analyzer.experiment:main'
         ],
     },
 )
