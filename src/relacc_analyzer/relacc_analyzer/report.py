@@ -126,7 +126,7 @@ def analyze_run(info, reference, settings, ref_info=None):
 
 
 def group_ratios(results, band):
-    """{(grade, mode): {class: (ratio (9,), n_points (9,))}} against the ``all`` run of the group."""
+    """{group key: {class: (ratio (9,), n_points (9,))}} against the ``all`` run of the group."""
     out = {}
     for key, by_class in groups(results).items():
         if 'all' not in by_class:
@@ -151,12 +151,22 @@ def group_ratios(results, band):
 
 
 def groups(results):
-    """{(grade, mode): {error_class: RunResult}} in a stable order."""
+    """{(grade, mode, filter_grade): {error_class: RunResult}} in a stable order."""
     out = {}
-    for r in sorted(results, key=lambda r: (r.info.grade, r.info.mode,
+    for r in sorted(results, key=lambda r: (r.info.grade, r.info.mode, r.info.filter_grade,
                                             ERROR_CLASSES.index(r.info.error_class))):
-        out.setdefault((r.info.grade, r.info.mode), {})[r.info.error_class] = r
+        out.setdefault((r.info.grade, r.info.mode, r.info.filter_grade), {})[r.info.error_class] = r
     return out
+
+
+def _title(key):
+    g, mode, fg = key
+    return f'{g} grade, {mode}' + ('' if fg == g else f' ({fg} filter)')
+
+
+def _stem(kind, key, *more):
+    g, mode, fg = key
+    return _fname(kind, g, mode, *(() if fg == g else (f'{fg}-filter',)), *more)
 
 
 def analyze(paths, settings, progress=True):
@@ -230,45 +240,46 @@ def write_outputs(out, results, ref_desc, ratios, settings, progress=True):
 
     with open(out / 'rmse.csv', 'w', newline='') as f:
         w = csv.writer(f)
-        w.writerow(['grade', 'mode', 'error_class', 'filter_grade', 'matched', *CSV_CHANNELS])
-        for (g, mode), by_class in grp.items():
+        w.writerow(['grade', 'mode', 'filter_grade', 'error_class', 'matched', *CSV_CHANNELS])
+        for key, by_class in grp.items():
             for cls, r in by_class.items():
-                w.writerow([g, mode, cls, r.info.filter_grade, r.coverage.matched,
+                w.writerow([*key, cls, r.coverage.matched,
                             *[repr(float(x)) for x in r.rmse]])
     with open(out / 'adev.csv', 'w', newline='') as f:
         w = csv.writer(f)
-        w.writerow(['grade', 'mode', 'error_class', 'channel', 'unit', 'tau_s', 'adev', 'n_terms'])
-        for (g, mode), by_class in grp.items():
+        w.writerow(['grade', 'mode', 'filter_grade', 'error_class', 'channel', 'unit', 'tau_s', 'adev',
+                    'n_terms'])
+        for key, by_class in grp.items():
             for cls, r in by_class.items():
                 for c, (ch, unit) in enumerate(zip(ne.CHANNELS, ne.UNITS)):
                     for t, d, n in zip(r.taus, r.adev[:, c], r.n_terms[:, c]):
-                        w.writerow([g, mode, cls, ch, unit, repr(float(t)), repr(float(d)), int(n)])
+                        w.writerow([*key, cls, ch, unit, repr(float(t)), repr(float(d)), int(n)])
     with open(out / 'ratios.csv', 'w', newline='') as f:
         w = csv.writer(f)
-        w.writerow(['grade', 'mode', 'error_class', 'band_lo_s', 'band_hi_s', *ne.CHANNELS])
-        for (g, mode), rat in ratios.items():
+        w.writerow(['grade', 'mode', 'filter_grade', 'error_class', 'band_lo_s', 'band_hi_s', *ne.CHANNELS])
+        for key, rat in ratios.items():
             for cls, (r, _n) in rat.items():
-                w.writerow([g, mode, cls, settings.band[0], settings.band[1],
+                w.writerow([*key, cls, settings.band[0], settings.band[1],
                             *[repr(float(x)) for x in r]])
 
     figs = {}
     if settings.figures:
         from . import plots
-        for (g, mode), by_class in grp.items():
+        for key, by_class in grp.items():
             for gname, idx in ne.GROUPS.items():
-                name = _fname('adev', g, mode, gname) + '.png'
+                name = _stem('adev', key, gname) + '.png'
                 curves = {cls: (r.taus, r.adev[:, list(idx)]) for cls, r in by_class.items()}
-                plots.adev_figure(out / name, f'ADEV of the {gname} errors, {g} grade, {mode}',
+                plots.adev_figure(out / name, f'ADEV of the {gname} errors, {_title(key)}',
                                   curves, [ne.LABELS[i] for i in idx], ne.UNITS[idx[0]], settings.band)
-                figs.setdefault((g, mode), []).append(name)
-            if (g, mode) in ratios and ratios[(g, mode)]:
-                name = _fname('ratio', g, mode) + '.png'
+                figs.setdefault(key, []).append(name)
+            if ratios.get(key):
+                name = _stem('ratio', key) + '.png'
                 plots.ratio_figure(out / name,
                                    f'Impact ratio eq. (20), {settings.band[0]:g}-{settings.band[1]:g} s, '
-                                   f'{g} grade, {mode}',
-                                   {c: v[0] for c, v in ratios[(g, mode)].items()}, ne.CHANNELS)
-                figs[(g, mode)].append(name)
-            _say(progress, f'[{PROG}] figures for {g}/{mode} written')
+                                   f'{_title(key)}',
+                                   {c: v[0] for c, v in ratios[key].items()}, ne.CHANNELS)
+                figs[key].append(name)
+            _say(progress, f'[{PROG}] figures for {_title(key)} written')
         files['figures'] = [n for v in figs.values() for n in v]
 
     md = ['# Relative-accuracy report', '',
@@ -280,23 +291,22 @@ def write_outputs(out, results, ref_desc, ratios, settings, progress=True):
           f' from one sample to N/{settings.min_clusters}; NaN samples and unmatched stamps excluded',
           f'- impact ratio eq. (20): mean of ADEV_one/ADEV_all over the grid taus in '
           f'{settings.band[0]:g}-{settings.band[1]:g} s; the closer to 1, the larger the impact', '']
-    for (g, mode), by_class in grp.items():
-        fgs = sorted({r.info.filter_grade for r in by_class.values()})
+    for key, by_class in grp.items():
         rates = sorted({r.info.rate_hz for r in by_class.values()})
         span = max((r.coverage.last_ns - r.coverage.first_ns) / 1e9 for r in by_class.values())
-        md += [f'## {g} grade, {mode}', '',
-               f'Filter tuning: {", ".join(fgs)} grade; rate {", ".join(f"{x:g}" for x in rates)} Hz; '
+        md += [f'## {_title(key)}', '',
+               f'Filter tuning: {key[2]} grade; rate {", ".join(f"{x:g}" for x in rates)} Hz; '
                f'compared span up to {span:.1f} s.', '',
                '### RMSE of the navigation errors (eq. 1)', '']
         md.append(_md_table(['class', *headers],
                             [[cls, *[sig4(x) for x in r.rmse]] for cls, r in by_class.items()]))
         md.append('')
-        if (g, mode) in ratios:
+        if key in ratios:
             md += [f'### Impact ratio, eq. (20), {settings.band[0]:g}-{settings.band[1]:g} s '
                    '(ADEV_class / ADEV_all)', '']
             md.append(_md_table(['class', *ne.CHANNELS],
                                 [[cls, *[('n/a' if not np.isfinite(x) else f'{x:.3f}') for x in r]]
-                                 for cls, (r, _n) in ratios[(g, mode)].items()]))
+                                 for cls, (r, _n) in ratios[key].items()]))
             md.append('')
         else:
             md += ['No `all` run for this grade and mode: no impact ratios.', '']
@@ -309,7 +319,7 @@ def write_outputs(out, results, ref_desc, ratios, settings, progress=True):
                               str(int(r.n_nan.sum())), str(r.n_gap_rows)]
                              for cls, r in by_class.items()]))
         md.append('')
-        for name in figs.get((g, mode), []):
+        for name in figs.get(key, []):
             md += [f'![{name}]({name})', '']
     (out / 'report.md').write_text('\n'.join(md))
 
@@ -323,9 +333,9 @@ def write_outputs(out, results, ref_desc, ratios, settings, progress=True):
                   'grid_gap_rows': r.n_gap_rows, 'rmse': r.rmse.tolist(), 'rmse_samples': r.n_used.tolist(),
                   'taus_s': r.taus.tolist(), 'adev': r.adev.T.tolist()}
                  for by_class in grp.values() for r in by_class.values()],
-        'ratios': [{'grade': g, 'mode': mode, 'error_class': cls, 'ratio': r.tolist(),
-                    'band_points': n.tolist()}
-                   for (g, mode), rat in ratios.items() for cls, (r, n) in rat.items()],
+        'ratios': [{'grade': key[0], 'mode': key[1], 'filter_grade': key[2], 'error_class': cls,
+                    'ratio': r.tolist(), 'band_points': n.tolist()}
+                   for key, rat in ratios.items() for cls, (r, n) in rat.items()],
         'files': files,
     }
     (out / 'summary.json').write_text(json.dumps(_jsonable(summary), indent=1) + '\n')

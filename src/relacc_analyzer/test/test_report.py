@@ -187,3 +187,19 @@ def test_console_script_help():
     assert p.returncode == 0
     for word in ('RUN_DIR', '--reference', '--grid', '--band', '--out', 'default'):
         assert word in p.stdout
+
+
+def test_runs_differing_in_filter_grade_are_separate_groups(experiment, tmp_path):
+    exp = _copy(experiment, tmp_path)
+    other = exp / 'tactical-gbias-forward-navfilter'
+    shutil.copytree(exp / 'tactical-gbias-forward', other)
+    meta = json.loads((other / 'run.json').read_text())
+    meta['filter_grade'] = 'navigation'
+    (other / 'run.json').write_text(json.dumps(meta))
+    assert report.main([str(exp), '-o', str(tmp_path / 'out'), '--no-figures', '-q']) == 0
+    rows = read_csv(tmp_path / 'out/rmse.csv')
+    gb = [r for r in rows if (r['grade'], r['mode'], r['error_class']) == ('tactical', 'forward', 'gbias')]
+    assert sorted(r['filter_grade'] for r in gb) == ['navigation', 'tactical']
+    assert gb[0]['N_m'] == gb[1]['N_m']  # same solution, reported twice, neither overwritten
+    md = (tmp_path / 'out/report.md').read_text()
+    assert '## tactical grade, forward (navigation filter)' in md and '## tactical grade, forward\n' in md
