@@ -46,6 +46,7 @@ UNITS = ('m', 'm', 'm', 'm/s', 'm/s', 'm/s', 'deg', 'deg', 'deg')
 LABELS = ('north position', 'east position', 'down position', 'north velocity', 'east velocity',
           'down velocity', 'roll', 'pitch', 'yaw')
 GROUPS = {'position': (0, 1, 2), 'velocity': (3, 4, 5), 'attitude': (6, 7, 8)}
+ORIENTATION_FRAMES = ('map', 'local')
 
 
 class NavErrorsError(ValueError):
@@ -199,7 +200,7 @@ class Reference:
     own NED frame.  :func:`compute_errors` accepts it in place of a :class:`Trajectory`."""
 
     def __init__(self, trajectory, datum, orientation_frame='map'):
-        if orientation_frame not in ('map', 'local'):
+        if orientation_frame not in ORIENTATION_FRAMES:
             raise NavErrorsError(f"orientation_frame must be 'map' or 'local', got {orientation_frame!r}")
         self.name = trajectory.name
         self.received = len(trajectory)

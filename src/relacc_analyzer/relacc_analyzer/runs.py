@@ -52,12 +52,11 @@ import numpy as np
 
 from graft_imu.errors import ERROR_CLASSES
 
-from .nav_errors import NavErrorsError, Trajectory
+from .nav_errors import ORIENTATION_FRAMES, NavErrorsError, Trajectory
 
 FORMAT = 'relacc-run'
 VERSION = 1
 MODES = ('forward', 'smoothed')
-ORIENTATION_FRAMES = ('map', 'local')
 RUN_JSON = 'run.json'
 SOLUTION = 'solution.npz'
 REFERENCE = 'reference.npz'
