@@ -37,6 +37,7 @@ import numpy as np
 from numba import njit
 
 from . import attitude as att
+from . import earth
 from . import strapdown as sd
 from .attitude import q2dcm_into_nb
 from .ekf_math import (E_PM, E_SAMPLE, E_SENS, E_SLOT, E_T, G_NIS, G_RDIAG, G_STATUS, G_TFIX,
@@ -879,3 +880,25 @@ def run(t, dtheta, dvel, gnss, imu, init, config=EkfConfig(), smooth=True, with_
     fwd = f.finish()
     sm = f.smooth(with_cov=with_cov) if smooth else None
     return f, fwd, sm
+
+
+def error_state(est, ref):
+    """Error state (K, 21) of estimates w.r.t. a truth, in the filter's own definitions
+    (:mod:`ekf_math`): position/velocity/attitude of the estimate minus the truth, sensor residuals
+    = truth minus estimate.  ``est``/``ref``: tuples ``(lat, lon, h, v_ned, q_nb, sensors)``
+    (arrays (K,), (K, 3), (K, 4), (K, 12) in state order b_g, b_a, s_g, s_a; ``sensors`` may be None
+    for the 9 nav states only)."""
+    lat, lon, h, v, q, s = est
+    rlat, rlon, rh, rv, rq, rs = ref
+    rm, rn = earth.radii(rlat)
+    dlon = (np.asarray(lon) - rlon + np.pi) % (2 * np.pi) - np.pi
+    dr = np.stack([(lat - rlat) * (rm + rh), dlon * (rn + rh) * np.cos(rlat), -(h - rh)], -1)
+    out = [dr, np.asarray(v) - rv, att.attitude_error(q, rq)]
+    if s is not None:
+        out.append(np.asarray(rs) - s)
+    return np.concatenate(out, -1)
+
+
+def nees(err, cov):
+    """Normalised estimation error squared ``e^T P^-1 e`` per row: err (K, n), cov (K, n, n)."""
+    return np.einsum('ki,ki->k', err, np.linalg.solve(cov, err[..., None])[..., 0])
