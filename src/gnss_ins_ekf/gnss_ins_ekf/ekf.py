@@ -676,16 +676,16 @@ class GnssInsEkf:
     def _report(self):
         c, fs = self._cnt, self._fs
         if c[_C_NONFIN]:
-            self._warn_once('imu_nonfinite', f'IMU sample at t={fs[_F_FIRST_NONFIN]!r}: non-finite stamp '
+            self._warn_once('imu_nonfinite', f'IMU sample at t={float(fs[_F_FIRST_NONFIN])!r}: non-finite stamp '
                                              f'or increment, rejected')
         if c[_C_NONPOS]:
-            self._warn_once('imu_nonpos', f'IMU sample at t={fs[_F_FIRST_NONPOS]!r}: stamp not after the '
+            self._warn_once('imu_nonpos', f'IMU sample at t={float(fs[_F_FIRST_NONPOS])!r}: stamp not after the '
                                           f'previous sample, rejected')
         if c[_C_BEFORE]:
-            self._warn_once('imu_before', f'IMU sample at t={fs[_F_FIRST_BEFORE]!r}: before the initial '
-                                          f'state time t={fs[_F_T0]!r}, rejected')
+            self._warn_once('imu_before', f'IMU sample at t={float(fs[_F_FIRST_BEFORE])!r}: before the initial '
+                                          f'state time t={float(fs[_F_T0])!r}, rejected')
         if c[_C_GAPS]:
-            self._warn_once('imu_gap', f'IMU time gap of {fs[_F_GAPDT]:.6g} s ending at t={fs[_F_GAPFIRST]!r} '
+            self._warn_once('imu_gap', f'IMU time gap of {fs[_F_GAPDT]:.6g} s ending at t={float(fs[_F_GAPFIRST])!r} '
                                        f'(nominal {1.0 / self.config.imu_rate:.6g} s): propagated over the gap')
         if c[_C_NOTPD]:
             self._warn_once('cov', 'EKF covariance lost positive definiteness; repaired')
