@@ -96,6 +96,28 @@ def ros_rpy(q_nb):
     return e
 
 
+def dcm_local_to_map(lat, lon, datum):
+    """Rotation ``C_n(datum) <- n(point)`` (..., 3, 3) between the NED axes at the point (lat, lon
+    [rad]) and the NED axes at the datum, i.e. the axes of ``map`` (in NED order).  Identity at the
+    datum; about 0.25 deg at 28 km from it."""
+    return earth.dcm_ecef_to_ned(datum[0], datum[1]) @ np.swapaxes(earth.dcm_ecef_to_ned(lat, lon), -1, -2)
+
+
+def q_nb_to_map_ros(q_nb, lat, lon, datum):
+    """Local-level attitude ``q_nb`` at (lat, lon) to the ROS orientation ``[x,y,z,w]`` of the FLU body
+    w.r.t. the ENU axes of ``map`` (REP-105: a pose in ``map`` has its orientation in ``map``'s axes).
+    This is the orientation of every nav_msgs/Odometry the project publishes or records."""
+    q_map = att.quat_mul(att.dcm_to_quat(dcm_local_to_map(lat, lon, datum)), _f(q_nb))
+    return q_nb_to_ros(q_map)
+
+
+def map_ros_to_q_nb(q_xyzw, lat, lon, datum):
+    """Inverse of :func:`q_nb_to_map_ros`: ROS orientation w.r.t. ``map`` axes to the local-level
+    ``q_nb`` ``[w,x,y,z]`` (NED at (lat, lon) <- FRD), w >= 0."""
+    c = np.swapaxes(dcm_local_to_map(lat, lon, datum), -1, -2)
+    return att.quat_normalize(att.quat_mul(att.dcm_to_quat(c), ros_to_q_nb(q_xyzw)), canonical=True)
+
+
 # --- rates, velocities, IMU samples --------------------------------------------------------------
 def ned_velocity_to_body_flu(v_ned, q_nb):
     """NED velocity (..., 3) [m/s] to the body-frame FLU velocity (the twist of nav_msgs/Odometry)."""

@@ -92,3 +92,24 @@ def test_covariances():
     assert np.allclose(frames.cov_flu_to_frd(pb), p[:3, :3])
     with pytest.raises(ValueError, match='3k x 3k'):
         frames.rotate_covariance(np.eye(4), np.eye(3))
+
+
+def test_map_orientation_far_from_datum():
+    """Orientation w.r.t. the map axes: identity rotation at the datum, the ECEF-derived tilt far away,
+    and an exact round trip; independent check through ECEF vectors."""
+    datum = (np.radians(30.5), np.radians(114.3), 20.0)
+    q_nb = att.euler_to_quat([0.01, -0.02, 1.0])
+    assert np.allclose(frames.q_nb_to_map_ros(q_nb, datum[0], datum[1], datum), frames.q_nb_to_ros(q_nb),
+                       atol=1e-15)
+    lat, lon = datum[0] + 28e3 / 6.371e6, datum[1]   # ~ 28 km north
+    q_map = frames.q_nb_to_map_ros(q_nb, lat, lon, datum)
+    # independent: an FRD body vector -> local NED -> ECEF -> datum NED -> ENU must equal the map rotation
+    v_frd = np.array([0.3, -0.5, 0.8])
+    v_ecef = earth.dcm_ecef_to_ned(lat, lon).T @ att.quat_rotate(q_nb, v_frd)
+    v_map_enu = frames.ned_to_enu(earth.dcm_ecef_to_ned(datum[0], datum[1]) @ v_ecef)
+    assert np.allclose(_ros_dcm(q_map) @ frames.frd_to_flu(v_frd), v_map_enu, atol=1e-14)
+    # tilt between local and map axes ~ distance / R (0.25 deg at 28 km)
+    ang = np.degrees(np.linalg.norm(att.quat_to_rotvec(att.dcm_to_quat(frames.dcm_local_to_map(lat, lon, datum)))))
+    assert 0.2 < ang < 0.3
+    back = frames.map_ros_to_q_nb(q_map, lat, lon, datum)
+    assert np.allclose(back, att.quat_normalize(q_nb, True), atol=1e-15)
