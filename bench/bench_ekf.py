@@ -66,12 +66,9 @@ def whole_seconds(t):
 
 
 def init_from(truth, k, p0_std=None, rng=None):
-    e = np.zeros(9) if rng is None else rng.standard_normal(9) * p0_std
-    rm, rn = earth.radii(truth.lat[k])
-    h = truth.h[k]
-    return ekf.InitialState(truth.lat[k] + e[0] / (rm + h), truth.lon[k] + e[1] / ((rn + h) * np.cos(truth.lat[k])),
-                            h - e[2], tuple(truth.v_ned[k] + e[3:6]),
-                            tuple(att.correct_attitude(truth.q_nb[k], -e[6:9])), t=float(truth.t[k]))
+    init = ekf.InitialState(truth.lat[k], truth.lon[k], truth.h[k], tuple(truth.v_ned[k]), tuple(truth.q_nb[k]),
+                            t=float(truth.t[k]))
+    return init if rng is None else init.with_error(rng.standard_normal(9) * p0_std)
 
 
 def errors9(sol, truth):

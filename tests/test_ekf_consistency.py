@@ -14,8 +14,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from gnss_ins_ekf import attitude as att
-from gnss_ins_ekf import earth, ekf, inverse, trajectory
+from gnss_ins_ekf import ekf, inverse, trajectory
 from gnss_ins_ekf.imu_model import ImuModel
 from graft_imu.errors import Grafter
 from graft_imu.gnss_sim import simulate_gnss
@@ -28,11 +27,8 @@ MINUTES = 10.0
 
 def _init_with_error(truth, cfg, rng):
     e = rng.standard_normal(9) * np.r_[cfg.init_pos_std, cfg.init_vel_std, cfg.init_att_std]
-    rm, rn = earth.radii(truth.lat[0])
-    h = truth.h[0]
-    return ekf.InitialState(truth.lat[0] + e[0] / (rm + h), truth.lon[0] + e[1] / ((rn + h) * np.cos(truth.lat[0])),
-                            h - e[2], tuple(truth.v_ned[0] + e[3:6]),
-                            tuple(att.correct_attitude(truth.q_nb[0], -e[6:9])), t=float(truth.t[0]))
+    return ekf.InitialState(truth.lat[0], truth.lon[0], truth.h[0], tuple(truth.v_ned[0]), tuple(truth.q_nb[0]),
+                            t=float(truth.t[0])).with_error(e)
 
 
 @pytest.fixture(scope='module')

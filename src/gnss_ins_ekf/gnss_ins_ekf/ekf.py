@@ -43,7 +43,8 @@ from .attitude import q2dcm_into_nb
 from .ekf_math import (E_PM, E_SAMPLE, E_SENS, E_SLOT, E_T, G_NIS, G_RDIAG, G_STATUS, G_TFIX,
                        G_TSAMPLE, G_Z, GNSS_STATUS, N_PACK, O_DT, O_DTH, O_DVL, O_NAV, O_STD, O_T,
                        STATE_NAMES, U_EPOCH, U_PP, U_U, W_EP, W_GL, W_OUT, W_UP, accumulate_phi,
-                       apply_correction, build_fdt, cholesky_inplace, gnss_innovation, gnss_update,
+                       apply_correction, build_fdt, cholesky_inplace, correct_nav, gnss_innovation,
+                       gnss_update,
                        pack_sym, phi_to_record, process_noise, propagate_cov, unpack_sym)
 from .imu_model import ImuModel
 from .smoother import rts_backward, smooth_samples
@@ -424,6 +425,15 @@ class InitialState:
         """From Euler ZYX roll, pitch, yaw [rad] (NED/FRD)."""
         return cls(lat, lon, h, tuple(v_ned), tuple(att.euler_to_quat(np.asarray(rpy, float))), t=t, **kw)
 
+    def with_error(self, err):
+        """This state with the navigation error ``err`` (9,) added, in the filter's error definitions
+        (dr NED [m], dv [m/s], phi [rad]; the exact inverse of :func:`error_state`'s nav part) --
+        e.g. an initial error drawn from P0 for a Monte Carlo run."""
+        nav = np.r_[self.lat, self.lon, self.h, self.v_ned, self.q_nb]
+        correct_nav(nav, -np.asarray(err, dtype=np.float64))
+        return dataclasses.replace(self, lat=float(nav[0]), lon=float(nav[1]), h=float(nav[2]),
+                                   v_ned=tuple(nav[3:6]), q_nb=tuple(nav[6:10]))
+
 
 class _Blocks:
     """Rows written by the kernel into fixed blocks (no reallocation, no copy while running)."""
@@ -550,13 +560,10 @@ class GnssInsEkf:
         self._gaps = np.zeros((100, 2))
         self._fills = np.zeros(4, dtype=np.int64)
         self._bases = np.zeros(4, dtype=np.int64)
-        n = int(expected_samples)
-        dur = expected_duration if expected_duration is not None else n / config.imu_rate
-        self._ep_rows = int(dur * config.cov_rate) + int(dur) + 8 if expected_duration is not None else 1024
-        self._out = _Blocks(W_OUT, n + 1)
-        self._ep = _Blocks(W_EP, self._ep_rows)
-        self._up = _Blocks(W_UP, max(int(dur) + 8, 64) if expected_duration is not None else 256)
-        self._gl = _Blocks(W_GL, max(int(dur) + 8, 64) if expected_duration is not None else 256)
+        # first blocks sized for the expected input (epochs: the grid plus up to one fix per second)
+        dur = 327.0 if expected_duration is None else float(expected_duration)
+        self._rows = (int(expected_samples) + 1, int(dur * config.cov_rate + dur) + 8, int(dur) + 8, int(dur) + 8)
+        self._out, self._ep, self._up, self._gl = (_Blocks(w, r) for w, r in zip((W_OUT, W_EP, W_UP, W_GL), self._rows))
         self._gq = np.zeros((64, 13))
         self._ght = np.zeros(2, dtype=np.int64)
         self._gcnt = {'gnss_received': 0, 'gnss_nonfinite': 0, 'gnss_cov_fallback': 0,
@@ -667,8 +674,8 @@ class GnssInsEkf:
                 break
             j = code - 1
             store = (self._out, self._ep, self._up, self._gl)[j]
-            rows = (65536, self._ep_rows, 256, max(256, 2 * int(self._ght[1] - self._ght[0]) + 2))[j]
-            store.roll(int(self._fills[j]), rows)
+            rows = max(self._rows[j], 2 * int(self._ght[1] - self._ght[0]) + 2) if j == 3 else self._rows[j]
+            store.roll(int(self._fills[j]), max(rows, 1024))
             self._bases[j] += self._fills[j]
             self._fills[j] = 0
         self._report()
@@ -707,7 +714,6 @@ class GnssInsEkf:
         """Counters (dict): IMU received/processed/rejected by reason, gaps, GNSS used/rejected by reason."""
         d = {n: int(v) for n, v in zip(COUNT_NAMES, self._cnt)}
         d.update(self._gcnt)
-        d['gnss_received'] = self._gcnt['gnss_received']
         d['imu_rejected'] = (d['imu_rejected_nonfinite'] + d['imu_rejected_nonpositive_dt']
                              + d['imu_rejected_before_init'])
         d['gnss_rejected'] = (d['gnss_gated'] + d['gnss_bad_innovation_cov'] + d['gnss_late']

@@ -367,3 +367,19 @@ def test_bad_arguments_raise_one_line_errors(short):
         f.add_imu_arrays(short.t[:10], short.dth[:9], short.dvl[:10])
     with pytest.raises(ValueError, match='unknown parameter'):
         ekf.EkfConfig.from_dict({'lever': [0, 0, 0]})
+
+
+def test_initial_state_without_time_and_with_error(short):
+    """InitialState(t=None) starts at the first IMU sample (same numbers as t = that stamp);
+    with_error adds exactly the error that error_state measures."""
+    n = 2000
+    args = (short.t[:n], short.dth[:n], short.dvl[:n], None, short.imu)
+    i0 = short.init()
+    _, a, _ = ekf.run(*args, i0, _cfg(), smooth=False)
+    _, b, _ = ekf.run(*args, ekf.InitialState(i0.lat, i0.lon, i0.h, i0.v_ned, i0.q_nb), _cfg(), smooth=False)
+    assert np.array_equal(a.lat, b.lat) and np.array_equal(a.q_nb, b.q_nb) and a.t[0] == short.t[0]
+    e = np.r_[0.3, -0.2, 0.1, 0.01, -0.02, 0.03, 1e-3, -2e-3, 3e-3]
+    p = i0.with_error(e)
+    got = ekf.error_state((p.lat, p.lon, p.h, np.array(p.v_ned), np.array(p.q_nb), None),
+                          (i0.lat, i0.lon, i0.h, np.array(i0.v_ned), np.array(i0.q_nb), None))
+    assert np.allclose(got, e, rtol=0, atol=1e-8)
