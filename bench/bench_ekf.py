@@ -4,8 +4,8 @@
         throughput (IMU samples/s) of forward and forward+RTS on a synthetic drive with tactical
         `all` errors and 1 Hz GNSS, and the peak RSS (VmHWM) of a fresh process that loads the
         inputs and runs the filter and smoother.  Target: >= 46k samples/s forward+RTS, <= 1 GB.
-    ... --consistency [--seeds 20] [--minutes 10]
-        NEES (21 and 9 states) and NIS of the tactical `all` case over many seeds, time-averaged,
+    ... --consistency [--seeds 20] [--minutes 10] [--grade tactical]
+        NEES (21 and 9 states) and NIS of the `all` case of a grade over many seeds, time-averaged,
         with their 95 % chi-square bounds.
     ... --observability [--minutes 60] [--plot results/ekf_observability.png]
         constant tactical biases and scale factors on the turning drive: estimates over time.
@@ -161,7 +161,7 @@ def consistency(a):
     rng = np.random.default_rng(1000 + a.seed)
     p0_std = np.r_[cfg.init_pos_std, cfg.init_vel_std, cfg.init_att_std]
     for s in range(m):
-        dth, dvl, sens, grade = grafted(t, dth0, dvl0, 'tactical', 'all', 100 + s, a.rate)
+        dth, dvl, sens, grade = grafted(t, dth0, dvl0, a.grade, 'all', 100 + s, a.rate)
         imu = ImuModel.from_grade(grade)
         fix = gnss(t, truth, gi, 200 + s)
         f, fwd, _ = ekf.run(t, dth, dvl, fix, imu, init_from(truth, 0, p0_std, rng), cfg, smooth=False)
@@ -179,7 +179,7 @@ def consistency(a):
               f'NIS {nis.mean():5.3f} ({nis.size} fixes)  gated {f.counts["gnss_gated"]}')
     n21, n9 = np.array(nees21), np.array(nees9)
     kk = n21.shape[1]
-    print(f'\ntactical `all`, {m} seeds x {a.minutes:g} min at {a.rate:g} Hz, {kk} covariance epochs per run:')
+    print(f'\n{a.grade} `all`, {m} seeds x {a.minutes:g} min at {a.rate:g} Hz, {kk} covariance epochs per run:')
     for name, arr, n in (('NEES (21 states)', n21, 21), ('NEES (9 nav states)', n9, 9)):
         avg = arr.mean(0)                            # Monte Carlo average per epoch
         lo, hi = chi2.ppf([0.025, 0.975], m * n) / m
@@ -285,6 +285,7 @@ def main():
     ap.add_argument('--rate', type=float, default=200.0)
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--seeds', type=int, default=20)
+    ap.add_argument('--grade', default='tactical', help='grade of the consistency study')
     ap.add_argument('--consistency', action='store_true')
     ap.add_argument('--observability', action='store_true')
     ap.add_argument('--plot', default=str(ROOT / 'results' / 'ekf_observability.png'))
