@@ -61,11 +61,11 @@ _C_RX, _C_PROC, _C_NONFIN, _C_NONPOS, _C_BEFORE, _C_GAPS = 0, 1, 2, 3, 4, 5
 _C_GUSED, _C_GGATED, _C_GBADS, _C_GLATE = 7, 8, 9, 10
 _C_NOTPD, _C_EPOCHS, _C_UPDEP = 15, 16, 17
 # --- float state -----------------------------------------------------------------------------------
-_F_TPREV, _F_TEPOCH, _F_DTACC, _F_STARTED, _F_T0, _F_GRIDN, _F_GAPMAX, _F_GAPFIRST, _F_GAPDT = range(9)
-_F_STD = 9            # 9 values: sigma of dr, dv, phi at the latest covariance epoch
-_F_FORCE = 18         # force a covariance epoch at the next sample
-_F_FIRST_NONFIN, _F_FIRST_NONPOS, _F_FIRST_BEFORE = 19, 20, 21   # stamps of the first rejections
-W_FS = 22
+_F_TPREV, _F_DTACC, _F_STARTED, _F_T0, _F_GRIDN, _F_GAPMAX, _F_GAPFIRST, _F_GAPDT = range(8)
+_F_STD = 8            # 9 values: sigma of dr, dv, phi at the latest covariance epoch
+_F_FORCE = 17         # force a covariance epoch at the next sample
+_F_FIRST_NONFIN, _F_FIRST_NONPOS, _F_FIRST_BEFORE = 18, 19, 20   # stamps of the first rejections
+W_FS = 21
 # --- configuration array ---------------------------------------------------------------------------
 _K_LEVER, _K_DTNOM, _K_GAPF, _K_PERIOD, _K_GATE = 0, 3, 4, 5, 6
 _K_DENS2 = 7          # VRW^2 (3), ARW^2 (3)
@@ -159,7 +159,6 @@ def _epoch(x, sens, p, phi, fs, cnt, cfg, ti, t_before, sample, gq, ght, ep, fil
         for j in range(21):
             phi[i, j] = 1.0 if i == j else 0.0
     fs[_F_DTACC] = 0.0
-    fs[_F_TEPOCH] = ti
     per = cfg[_K_PERIOD]
     if per > 0.0:
         n = fs[_F_GRIDN]
@@ -545,9 +544,12 @@ class GnssInsEkf:
             raise ValueError(f'InitialState: need finite lat, lon, h, v_ned (3), unit q_nb (4); got {init!r}')
         self._x = sd.make_state(init.lat, init.lon, init.h, init.v_ned, q)
         self._sens = np.zeros(12)
-        std = np.concatenate([init.pos_std or config.init_pos_std, init.vel_std or config.init_vel_std,
-                              init.att_std or config.init_att_std,
-                              imu.sensor_sigma() * config.init_sensor_std_scale])
+        nav_std = [_vec3(f'InitialState.{k}_std', config_v if v is None else v) for k, v, config_v in
+                   (('pos', init.pos_std, config.init_pos_std), ('vel', init.vel_std, config.init_vel_std),
+                    ('att', init.att_std, config.init_att_std))]
+        std = np.concatenate(nav_std + [imu.sensor_sigma() * config.init_sensor_std_scale])
+        if np.any(std[:9] <= 0):
+            raise ValueError(f'InitialState: initial sigmas must be > 0, got {std[:9].tolist()}')
         if np.any(std[9:] <= 0):
             std[9:] = np.maximum(std[9:], 1e-12)      # a state the model says is exactly zero
         self._p = np.diag(std ** 2)
@@ -725,6 +727,11 @@ class GnssInsEkf:
     def gaps(self):
         """(G, 2) the first 100 IMU gaps: stamp at the end of the gap [s], length [s]."""
         return self._gaps[:min(int(self._cnt[_C_GAPS]), self._gaps.shape[0])].copy()
+
+    @property
+    def max_gap(self):
+        """Longest IMU interval flagged as a gap [s] (0 if none)."""
+        return float(self._fs[_F_GAPMAX])
 
     # --- end of input -------------------------------------------------------------------------------
     def finish(self):

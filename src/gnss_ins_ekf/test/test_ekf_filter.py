@@ -283,7 +283,7 @@ def test_nan_imu_sample_rejected_and_counted(short, caplog):
     assert c['imu_rejected_nonfinite'] == 1 and c['imu_rejected'] == 1
     assert c['imu_received'] == t.size and c['imu_processed'] == t.size - 1
     assert len(fwd) == t.size - 1 and t[k] not in fwd.t
-    assert c['imu_gaps'] == 1 and np.allclose(f.gaps, [[t[k + 1], 2 / RATE]])
+    assert c["imu_gaps"] == 1 and np.allclose(f.gaps, [[t[k + 1], 2 / RATE]]) and f.max_gap == pytest.approx(2 / RATE)
     msgs = _warnings(caplog)
     assert sum('non-finite' in m for m in msgs) == 1 and any(repr(float(t[k])) in m for m in msgs)
     keep = np.arange(t.size) != k
