@@ -71,6 +71,14 @@ def init_from(truth, k, p0_std=None, rng=None):
     return init if rng is None else init.with_error(rng.standard_normal(9) * p0_std)
 
 
+def drive_inputs(a):
+    """Synthetic drive of ``a.minutes`` (seed ``a.seed``): t, clean increments, truth at t, 1 Hz indices."""
+    drive = trajectory.SyntheticDrive(a.seed, a.minutes * 60.0)
+    t, dth, dvl = inverse.synthesize_imu(drive, a.rate)
+    truth = drive.state(t)
+    return drive, t, dth, dvl, truth, whole_seconds(t)
+
+
 def errors9(sol, truth):
     ned = earth.geodetic_to_ned(sol.lat, sol.lon, sol.h, truth.lat, truth.lon, truth.h)
     return np.concatenate([ned, sol.v_ned - truth.v_ned,
@@ -128,12 +136,8 @@ def child(path):
 
 
 def bench(a):
-    dur = a.minutes * 60.0
     t0 = time.perf_counter()
-    drive = trajectory.SyntheticDrive(a.seed, dur)
-    t, dth, dvl = inverse.synthesize_imu(drive, a.rate)
-    truth = drive.state(t)
-    gi = whole_seconds(t)
+    drive, t, dth, dvl, truth, gi = drive_inputs(a)
     dth, dvl, _, _ = grafted(t, dth, dvl, 'tactical', 'all', a.seed, a.rate)
     fix = gnss(t, truth, gi, a.seed)
     ns = drive.nav_state(t[0])
@@ -150,11 +154,7 @@ def bench(a):
 # --- consistency -----------------------------------------------------------------------------------
 def consistency(a):
     from scipy.stats import chi2
-    dur = a.minutes * 60.0
-    drive = trajectory.SyntheticDrive(a.seed, dur)
-    t, dth0, dvl0 = inverse.synthesize_imu(drive, a.rate)
-    truth = drive.state(t)
-    gi = whole_seconds(t)
+    drive, t, dth0, dvl0, truth, gi = drive_inputs(a)
     cfg = ekf.EkfConfig(lever_arm=LEVER, imu_rate=a.rate)
     m = a.seeds
     nees21, nees9, nis_runs, nis_all = [], [], [], []
@@ -206,10 +206,7 @@ def consistency(a):
 def observability(a):
     from gnss_ins_ekf.imu_model import TABLE_III
     dur = a.minutes * 60.0
-    drive = trajectory.SyntheticDrive(a.seed, dur)
-    t, dth, dvl = inverse.synthesize_imu(drive, a.rate)
-    truth = drive.state(t)
-    gi = whole_seconds(t)
+    drive, t, dth, dvl, truth, gi = drive_inputs(a)
     tac = TABLE_III['tactical']
     true = np.r_[np.array([1, -1, 1]) * tac['gbias'], np.array([-1, 1, 1]) * tac['abias'],
                  np.array([1, -1, 1]) * tac['gsf'], np.array([1, 1, -1]) * tac['asf']]

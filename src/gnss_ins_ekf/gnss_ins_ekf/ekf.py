@@ -45,11 +45,13 @@ from .ekf_math import (E_PM, E_SAMPLE, E_SENS, E_SLOT, E_T, G_NIS, G_RDIAG, G_ST
                        STATE_NAMES, U_EPOCH, U_PP, U_U, W_EP, W_GL, W_OUT, W_UP, accumulate_phi,
                        apply_correction, build_fdt, cholesky_inplace, correct_nav, gnss_innovation,
                        gnss_update,
-                       pack_sym, phi_to_record, process_noise, propagate_cov, unpack_sym)
+                       pack_sym, phi_to_record, process_noise, propagate_cov)
 from .imu_model import ImuModel
 from .smoother import rts_backward, smooth_samples
 
 log = logging.getLogger(__name__)
+__all__ = ['EkfConfig', 'InitialState', 'GnssInsEkf', 'Solution', 'GnssLog', 'run', 'error_state', 'nees',
+           'COUNT_NAMES', 'GNSS_STATUS', 'STATE_NAMES']
 
 # --- counters (int64 array) ------------------------------------------------------------------------
 COUNT_NAMES = ('imu_received', 'imu_processed', 'imu_rejected_nonfinite', 'imu_rejected_nonpositive_dt',
@@ -78,9 +80,20 @@ _EPS_T = 1e-9
 
 
 @njit(cache=True)
-def _epoch(x, sens, p, phi, fs, cnt, cfg, ti, t_before, sample, gq, ght, ep, fills, bases, up, gl,
-           scratch_c, w21, wq, wt, pht, kk, s3, l3, z, la, dx, u):
-    """Covariance epoch at IMU sample ``sample`` (time ti): propagate P, process due fixes, record."""
+def _scratch():
+    """Work arrays of :func:`_epoch`: C_nb (its first member, set by the caller), 21 x 21 (3),
+    21 x 3 (2), 3 x 3 (2), 3-vectors (2), 21-vectors (2)."""
+    return (np.empty((3, 3)), np.empty((21, 21)), np.empty((21, 21)), np.empty((21, 21)),
+            np.empty((21, 3)), np.empty((21, 3)), np.empty((3, 3)), np.empty((3, 3)),
+            np.empty(3), np.empty(3), np.empty(21), np.empty(21))
+
+
+@njit(cache=True)
+def _epoch(x, sens, p, phi, fs, cnt, cfg, ti, t_before, sample, gq, ght, ep, fills, bases, up, gl, w):
+    """Covariance epoch at IMU sample ``sample`` (time ti): propagate P, process due fixes, record.
+
+    ``w`` = :func:`_scratch` with ``w[0]`` = C_nb of the current attitude."""
+    scratch_c, w21, wq, wt, pht, kk, s3, l3, z, la, dx, u = w
     process_noise(phi, scratch_c, cfg[_K_DENS2:_K_DENS2 + 6], cfg[_K_PSD:_K_PSD + 12], fs[_F_DTACC],
                   w21, wt, wq)
     propagate_cov(p, phi, wq, wt)
@@ -190,23 +203,13 @@ def _forward_kernel(x, sens, p, phi, fs, cnt, cfg, gaps, t, dth, dvl, i0, gq, gh
     Returns ``(next_index, code)``; all filter state is in the array arguments (see GnssInsEkf).
     """
     n = t.shape[0]
-    c = np.empty((3, 3))
+    w = _scratch()
+    c = w[0]
     fn = np.zeros((9, 21))
     tmp9 = np.empty((9, 21))
     decay = np.empty(12)
     dthc = np.empty(3)
     dvc = np.empty(3)
-    w21 = np.empty((21, 21))
-    wq = np.empty((21, 21))
-    wt = np.empty((21, 21))
-    pht = np.empty((21, 3))
-    kk = np.empty((21, 3))
-    s3 = np.empty((3, 3))
-    l3 = np.empty((3, 3))
-    z = np.empty(3)
-    la = np.empty(3)
-    dx = np.empty(21)
-    u = np.empty(21)
     dt_nom = cfg[_K_DTNOM]
     gap_lim = cfg[_K_GAPF] * dt_nom
     per = cfg[_K_PERIOD]
@@ -248,8 +251,7 @@ def _forward_kernel(x, sens, p, phi, fs, cnt, cfg, gaps, t, dth, dvl, i0, gq, gh
                 fs[_F_GRIDN] = math.floor(ti / per + 1e-6) + 1.0 if per > 0.0 else 0.0
                 fs[_F_DTACC] = 0.0
                 q2dcm_into_nb(x[6:10], c)
-                _epoch(x, sens, p, phi, fs, cnt, cfg, ti, ti, sample, gq, ght, ep, fills, bases, up, gl,
-                       c, w21, wq, wt, pht, kk, s3, l3, z, la, dx, u)
+                _epoch(x, sens, p, phi, fs, cnt, cfg, ti, ti, sample, gq, ght, ep, fills, bases, up, gl, w)
                 _write_out(out[fills[0]], ti, x, fs, dthc, dvc, 0.0)
                 fills[0] += 1
                 cnt[_C_PROC] += 1
@@ -300,8 +302,7 @@ def _forward_kernel(x, sens, p, phi, fs, cnt, cfg, gaps, t, dth, dvl, i0, gq, gh
             due = True
         if due:
             fs[_F_FORCE] = 0.0
-            _epoch(x, sens, p, phi, fs, cnt, cfg, ti, t_before, sample, gq, ght, ep, fills, bases, up,
-                   gl, c, w21, wq, wt, pht, kk, s3, l3, z, la, dx, u)
+            _epoch(x, sens, p, phi, fs, cnt, cfg, ti, t_before, sample, gq, ght, ep, fills, bases, up, gl, w)
         _write_out(out[fills[0]], ti, x, fs, dthc, dvc, dt)
         fills[0] += 1
         cnt[_C_PROC] += 1
@@ -855,25 +856,13 @@ class GnssLog:
 
 @njit(cache=True)
 def _finish_epoch(x, sens, p, phi, fs, cnt, cfg, gq, ght, ep, up, gl, fills, bases):
-    c = np.empty((3, 3))
-    q2dcm_into_nb(x[6:10], c)
-    w21 = np.empty((21, 21))
-    wq = np.empty((21, 21))
-    wt = np.empty((21, 21))
-    pht = np.empty((21, 3))
-    kk = np.empty((21, 3))
-    s3 = np.empty((3, 3))
-    l3 = np.empty((3, 3))
-    z = np.empty(3)
-    la = np.empty(3)
-    dx = np.empty(21)
-    u = np.empty(21)
+    w = _scratch()
+    q2dcm_into_nb(x[6:10], w[0])
     ti = fs[_F_TPREV]
     sample = float(cnt[_C_PROC] - 1)
     h0 = ght[0]
     ght[0] = ght[1]           # no fix is processed here (those after the last sample stay unused)
-    _epoch(x, sens, p, phi, fs, cnt, cfg, ti, ti, sample, gq, ght, ep, fills, bases, up, gl,
-           c, w21, wq, wt, pht, kk, s3, l3, z, la, dx, u)
+    _epoch(x, sens, p, phi, fs, cnt, cfg, ti, ti, sample, gq, ght, ep, fills, bases, up, gl, w)
     ght[0] = h0
 
 

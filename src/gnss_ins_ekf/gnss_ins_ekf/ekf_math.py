@@ -318,32 +318,18 @@ def process_noise(phi, c, dens2, psd, dT, qc, t1, q):
                 qc[o + i, o + j] = s
     for d in range(12):
         qc[9 + d, 9 + d] = psd[d]
-    # t1 = D Qc', t2 = D t1 = D^2 Qc'
+    # D = phi - I;  t1 = D Qc';  t2 = D^2 Qc';  s = D Qc' D^T
+    d = phi.copy()
+    for i in range(21):
+        d[i, i] -= 1.0
     t2 = np.empty((21, 21))
+    s = np.empty((21, 21))
+    matmul_into(d, qc, t1)
+    matmul_into(d, t1, t2)
+    matmul_bt_into(t1, d, s)
     for i in range(21):
         for j in range(21):
-            s = 0.0
-            for k in range(21):
-                dik = phi[i, k] - (1.0 if i == k else 0.0)
-                if dik != 0.0:
-                    s += dik * qc[k, j]
-            t1[i, j] = s
-    for i in range(21):
-        for j in range(21):
-            s = 0.0
-            for k in range(21):
-                dik = phi[i, k] - (1.0 if i == k else 0.0)
-                if dik != 0.0:
-                    s += dik * t1[k, j]
-            t2[i, j] = s
-    for i in range(21):
-        for j in range(21):
-            s = 0.0
-            for k in range(21):
-                djk = phi[j, k] - (1.0 if j == k else 0.0)
-                if djk != 0.0:
-                    s += t1[i, k] * djk
-            q[i, j] = (qc[i, j] * dT + 0.5 * (t1[i, j] + t1[j, i]) * dT + s * dT / 3.0
+            q[i, j] = (qc[i, j] * dT + 0.5 * (t1[i, j] + t1[j, i]) * dT + s[i, j] * dT / 3.0
                        - (t2[i, j] + t2[j, i]) * dT / 12.0)
     symmetrize(q)
 
