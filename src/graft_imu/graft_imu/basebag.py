@@ -1,0 +1,831 @@
+"""relacc-basebag: make the base bag (clean IMU of a known trajectory + GNSS + reference) the player replays.
+
+Sources (subcommands)
+---------------------
+``synthetic``   a synthetic land-vehicle drive (``gnss_ins_ekf.trajectory.SyntheticDrive``),
+                deterministic from ``--seed`` and ``--duration``; GNSS simulated.
+``trajectory``  a reference trajectory file: ``--format rtk`` (positions only, e.g. KF-GINS
+                ``GNSS-RTK.txt``: a smoothing spline through the fixes, attitude from the velocity
+                direction, see ``gnss_ins_ekf.trajectory``) or ``--format truthnav`` (KF-GINS
+                ``truth.nav``, full PVA); GNSS ``--gnss file`` (the file's own fixes, real errors;
+                rtk only) or ``--gnss simulated``.
+``imu``         a raw IMU file as the base: ``--format kfgins`` with ``--gnss FILE`` (no reference
+                topic: the paper's reference is then the smoothed clean run) or ``--format psins``
+                (static) with the header's or ``--position lat,lon,h`` fixed position (reference =
+                that fixed position, attitude: see :func:`static_attitude`); GNSS from ``--gnss FILE``
+                or simulated at the fixed position.
+
+Bag content (../shared/design/interfaces.md, docs/conventions.md)
+-----------------------------------------------------------------
+- ``/imu/reference`` sensor_msgs/Imu, ``frame_id`` = ``--imu-frame`` (``imu_link``), FLU;
+  ``angular_velocity`` = dtheta/dt, ``linear_acceleration`` = dv/dt (means over the sample interval,
+  dt = the actual stamp difference), stamped at the interval end; orientation not provided
+  (``orientation_covariance[0] = -1``); rate/acceleration covariances 0 (unknown).
+- ``/gnss/fix`` sensor_msgs/NavSatFix of the *antenna*, covariance ENU diagonal (type 2) with the
+  sigma used (simulated) or the file's sigmas, ``frame_id`` ``gnss_link``, status FIX, service GPS.
+- ``/reference/odometry`` nav_msgs/Odometry of the IMU point at every IMU stamp (when the source
+  has a reference): ``frame_id`` ``map`` (ENU, origin = datum, exact via ECEF), ``child_frame_id`` =
+  the IMU frame, orientation FLU w.r.t. the *local-level* ENU at the point
+  (``frames.q_nb_to_ros``, the conventional GNSS/INS attitude), twist = body FLU velocity w.r.t. the
+  earth and body FLU angular rate w.r.t. the local-level frame (omega_nb^b); covariances 0.
+- ``/datum`` one sensor_msgs/NavSatFix (latched QoS in the bag): the first reference epoch (or the
+  first GNSS fix when there is no reference) unless ``--datum lat,lon,h`` is given.
+- Log time = header stamp for every message; messages are written in stamp order.
+
+Time stamps
+-----------
+Integer nanoseconds, never accumulated floats.  The time axis is GPS time (no leap seconds)
+counted from the Unix epoch: ``stamp = (315964800 + 604800 * week) s + seconds_of_week``.  The
+week is the file's own (truth.nav) or ``--gps-week`` (default 2300 = 2024-02-04) for files with
+seconds of week only (rtk, kfgins).  The synthetic drive starts at second 0 of week 2300
+(1707004800 s); the PSINS log's header time t0 is taken as seconds of that week.  File times are
+converted to ns exactly (``round(sow * 1e9)``); IMU grids made here are ``k * (1e9 / rate)`` ns on
+the absolute axis (so whole seconds lie on the grid; the rate must divide 1e9 ns).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import os
+import struct
+import sys
+import time
+
+import numpy as np
+
+GPS_EPOCH_UNIX_S = 315964800
+GPS_WEEK_S = 604800
+DEFAULT_GPS_WEEK = 2300
+NS = 1_000_000_000
+
+TOPIC_IMU = '/imu/reference'
+TOPIC_FIX = '/gnss/fix'
+TOPIC_ODOM = '/reference/odometry'
+TOPIC_DATUM = '/datum'
+
+
+class BaseBagError(Exception):
+    """A one-line, user-facing error (file and line / parameter named); the CLI prints it and exits 1."""
+
+
+def week_start_ns(week):
+    """Stamp [ns] of second 0 of GPS week ``week`` on the project's time axis (GPS time from 1970)."""
+    return (GPS_EPOCH_UNIX_S + GPS_WEEK_S * int(week)) * NS
+
+
+def period_ns(rate_hz, what='--rate'):
+    """Integer sample period [ns] of ``rate_hz``; the rate must give a whole number of ns."""
+    if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
+        raise BaseBagError(f'{what} must be a positive number of Hz, got {rate_hz!r}')
+    p = NS / rate_hz
+    pi = int(round(p))
+    if pi < 1 or abs(p - pi) > 1e-6:
+        raise BaseBagError(f'{what} {rate_hz:g} Hz does not give a whole number of ns per sample')
+    return pi
+
+
+# =====================================================================================================
+# CDR encoding of whole arrays of messages (fixed layout per topic; verified against rosbags in tests)
+# =====================================================================================================
+class CdrBatchEncoder:
+    """Encodes N messages of one type with fixed strings at once.
+
+    ``fields``: ``{name: (path, length)}``: ``path`` a dotted field path to a float64 leaf (length
+    None) or a fixed float64 array (length n).  ``constant``: a (nested) dict of the message's
+    fixed content (frame ids, constant covariances, ...).  The byte offsets are found by serializing a
+    template with unique sentinel values through rosbags, so the layout is rosbags' own; messages are
+    padded to a multiple of 4 bytes (``bagio.pad_cdr``), as a ROS 2 subscriber receives them.
+    The header stamp of a message type starting with ``std_msgs/Header`` is at bytes 4..12.
+    """
+
+    def __init__(self, typestore, msgtype, constant, fields):
+        from . import bagio
+        self.msgtype = msgtype
+        rng = np.random.default_rng(12345)
+        tmpl = _deep_copy(constant)
+        sentinels = {}
+        for name, (path, n) in fields.items():
+            vals = rng.uniform(1.0, 2.0, n or 1) * 1e-200
+            sentinels[name] = vals
+            _set_path(tmpl, path, list(vals) if n else float(vals[0]))
+        msg = bagio.make_message(typestore, msgtype, tmpl)
+        raw = bytes(typestore.serialize_cdr(msg, msgtype))
+        if raw[:4] != b'\x00\x01\x00\x00':
+            raise RuntimeError(f'{msgtype}: unexpected CDR encapsulation {raw[:4]!r}')
+        self.offsets = {}
+        for name, vals in sentinels.items():
+            offs = []
+            for v in vals:
+                pat = struct.pack('<d', v)
+                o = raw.find(pat)
+                if o < 0 or raw.find(pat, o + 1) >= 0:
+                    raise RuntimeError(f'{msgtype}: cannot locate field {name}')
+                offs.append(o)
+            if any(b - a != 8 for a, b in zip(offs, offs[1:])):
+                raise RuntimeError(f'{msgtype}: field {name} not contiguous')
+            self.offsets[name] = (offs[0], len(vals), fields[name][1] is not None)
+        for name, (o, n, _) in self.offsets.items():
+            raw = raw[:o] + bytes(8 * n) + raw[o + 8 * n:]
+        raw = bagio.pad_cdr(raw)      # the 4-byte padded wire form that Fast DDS delivers and bagio stores
+        self.template = np.frombuffer(raw, dtype=np.uint8)
+        self.size = len(raw)
+
+    def encode(self, stamps_ns, **values):
+        """(N, size) uint8 array of N messages; ``values[name]`` arrays (N,) or (N, n)."""
+        st = np.asarray(stamps_ns, dtype=np.int64)
+        n = st.shape[0]
+        out = np.empty((n, self.size), dtype=np.uint8)
+        out[:] = self.template
+        if np.any(st < 0) or np.any(st // NS > 2 ** 31 - 1):
+            raise BaseBagError('stamp outside the range of builtin_interfaces/Time')
+        out[:, 4:8] = (st // NS).astype('<i4').view(np.uint8).reshape(n, 4)
+        out[:, 8:12] = (st % NS).astype('<u4').view(np.uint8).reshape(n, 4)
+        for name, (o, k, is_arr) in self.offsets.items():
+            v = values.get(name)
+            if v is None:
+                continue
+            v = np.asarray(v, dtype='<f8').reshape(n, k)
+            out[:, o:o + 8 * k] = np.ascontiguousarray(v).view(np.uint8).reshape(n, 8 * k)
+        return out
+
+
+def _deep_copy(d):
+    return {k: _deep_copy(v) if isinstance(v, dict) else v for k, v in (d or {}).items()}
+
+
+def _set_path(d, path, value):
+    keys = path.split('.')
+    for k in keys[:-1]:
+        d = d.setdefault(k, {})
+    d[keys[-1]] = value
+
+
+def imu_encoder(typestore, frame_id):
+    neg = [-1.0] + [0.0] * 8
+    return CdrBatchEncoder(typestore, 'sensor_msgs/msg/Imu',
+                           {'header': {'frame_id': frame_id}, 'orientation': {'x': 0.0, 'y': 0.0, 'z': 0.0, 'w': 1.0},
+                            'orientation_covariance': neg},
+                           {'wx': ('angular_velocity.x', None), 'wy': ('angular_velocity.y', None),
+                            'wz': ('angular_velocity.z', None), 'ax': ('linear_acceleration.x', None),
+                            'ay': ('linear_acceleration.y', None), 'az': ('linear_acceleration.z', None)})
+
+
+def navsatfix_encoder(typestore, frame_id, cov_type=2):
+    return CdrBatchEncoder(typestore, 'sensor_msgs/msg/NavSatFix',
+                           {'header': {'frame_id': frame_id}, 'status': {'status': 0, 'service': 1},
+                            'position_covariance_type': int(cov_type)},
+                           {'lat': ('latitude', None), 'lon': ('longitude', None), 'alt': ('altitude', None),
+                            'cov': ('position_covariance', 9)})
+
+
+def odometry_encoder(typestore, frame_id, child_frame_id):
+    f = {}
+    for k, path in (('px', 'pose.pose.position.x'), ('py', 'pose.pose.position.y'), ('pz', 'pose.pose.position.z'),
+                    ('qx', 'pose.pose.orientation.x'), ('qy', 'pose.pose.orientation.y'),
+                    ('qz', 'pose.pose.orientation.z'), ('qw', 'pose.pose.orientation.w'),
+                    ('vx', 'twist.twist.linear.x'), ('vy', 'twist.twist.linear.y'), ('vz', 'twist.twist.linear.z'),
+                    ('wx', 'twist.twist.angular.x'), ('wy', 'twist.twist.angular.y'),
+                    ('wz', 'twist.twist.angular.z')):
+        f[k] = (path, None)
+    return CdrBatchEncoder(typestore, 'nav_msgs/msg/Odometry',
+                           {'header': {'frame_id': frame_id}, 'child_frame_id': child_frame_id}, f)
+
+
+# =====================================================================================================
+# the content of a base bag, and the writer
+# =====================================================================================================
+@dataclasses.dataclass
+class Reference:
+    """Reference of the IMU point at the IMU stamps: geodetic (lat, lon [rad], h [m]), ``v_ned``
+    (N, 3) [m/s], ``q_nb`` (N, 4), ``w_nb_b`` (N, 3) body rate w.r.t. the local-level frame, FRD [rad/s]."""
+    lat: np.ndarray
+    lon: np.ndarray
+    h: np.ndarray
+    v_ned: np.ndarray
+    q_nb: np.ndarray
+    w_nb_b: np.ndarray
+
+
+@dataclasses.dataclass
+class BaseData:
+    """Everything a base bag holds, in the core conventions (NED/FRD, SI, int ns stamps).
+
+    ``imu_ns`` (N,) interval-end stamps, ``dt`` (N,) interval lengths [s], ``dtheta``/``dvel`` (N, 3)
+    FRD increments; ``ref`` at ``imu_ns`` or None; ``gnss_ns`` (M,) and ``gnss`` (GnssFixes of the
+    antenna); ``datum`` (lat, lon [rad], h [m]); ``notes`` human-readable lines for the log."""
+    imu_ns: np.ndarray
+    dt: np.ndarray
+    dtheta: np.ndarray
+    dvel: np.ndarray
+    ref: Reference | None
+    gnss_ns: np.ndarray
+    gnss: object
+    datum: tuple
+    notes: list = dataclasses.field(default_factory=list)
+
+
+def _progress_printer(enabled, label):
+    state = {'last': -1.0, 't0': time.monotonic()}
+
+    def report(frac):
+        if not enabled:
+            return
+        now = time.monotonic()
+        if frac < 1.0 and now - state['last'] < 2.0:
+            return
+        state['last'] = now
+        print(f'[relacc-basebag] {label}: {100.0 * frac:5.1f} % ({now - state["t0"]:.1f} s)',
+              file=sys.stderr, flush=True)
+    return report
+
+
+def write_base_bag(path, data: BaseData, *, imu_frame='imu_link', gnss_frame='gnss_link', map_frame='map',
+                   overwrite=False, compression=None, progress=None, chunk=20000):
+    """Write ``data`` as a ROS 2 MCAP bag directory at ``path`` (see the module doc for the content).
+    Returns ``{topic: count}``."""
+    from gnss_ins_ekf import frames
+
+    from . import bagio
+    n = len(data.imu_ns)
+    if n < 2:
+        raise BaseBagError(f'{path}: need at least 2 IMU samples, have {n}')
+    imu_ns = np.asarray(data.imu_ns, dtype=np.int64)
+    if np.any(np.diff(imu_ns) <= 0):
+        raise BaseBagError(f'{path}: IMU stamps not strictly increasing')
+    try:
+        w = bagio.BagWriter(path, storage='mcap', compression=compression, overwrite=overwrite)
+    except bagio.BagError as e:
+        raise BaseBagError(str(e)) from None
+    ok = False
+    try:
+        ts = w.typestore
+        w.add_topic(TOPIC_IMU, bagio.IMU, qos='data')
+        w.add_topic(TOPIC_FIX, bagio.NAVSATFIX, qos='data')
+        if data.ref is not None:
+            w.add_topic(TOPIC_ODOM, bagio.ODOMETRY, qos='data')
+        w.add_topic(TOPIC_DATUM, bagio.NAVSATFIX, qos='latched')
+        e_imu = imu_encoder(ts, imu_frame)
+        e_fix = navsatfix_encoder(ts, gnss_frame, cov_type=2)
+        e_odom = odometry_encoder(ts, map_frame, imu_frame) if data.ref is not None else None
+        e_datum = navsatfix_encoder(ts, map_frame, cov_type=0)
+
+        lat0, lon0, h0 = data.datum
+        d_stamp = int(min(imu_ns[0], data.gnss_ns[0] if len(data.gnss_ns) else imu_ns[0]))
+        datum_raw = e_datum.encode([d_stamp], lat=[math.degrees(lat0)], lon=[math.degrees(lon0)], alt=[h0])
+        w.write(TOPIC_DATUM, d_stamp, datum_raw[0].tobytes())
+
+        gnss_ns = np.asarray(data.gnss_ns, dtype=np.int64)
+        g = data.gnss
+        g_lat = np.degrees(g.lat)
+        g_lon = np.degrees(g.lon)
+        g_cov = np.zeros((len(gnss_ns), 9))
+        sig = np.asarray(g.sigma_ned, dtype=np.float64)
+        g_cov[:, 0] = sig[:, 1] ** 2      # ENU: east, north, up
+        g_cov[:, 4] = sig[:, 0] ** 2
+        g_cov[:, 8] = sig[:, 2] ** 2
+
+        gyro, acc = frames.increments_to_ros_imu(data.dtheta, data.dvel, data.dt)
+        report = progress or (lambda frac: None)
+        gi = 0
+        for i0 in range(0, n, chunk):
+            i1 = min(n, i0 + chunk)
+            st = imu_ns[i0:i1]
+            t_end = imu_ns[i1] if i1 < n else np.iinfo(np.int64).max
+            g1 = int(np.searchsorted(gnss_ns, t_end, side='left'))
+            blobs, stamps, prio = [], [], []
+            raw = e_imu.encode(st, wx=gyro[i0:i1, 0], wy=gyro[i0:i1, 1], wz=gyro[i0:i1, 2],
+                               ax=acc[i0:i1, 0], ay=acc[i0:i1, 1], az=acc[i0:i1, 2])
+            blobs.append((TOPIC_IMU, raw)); stamps.append(st); prio.append(np.zeros(len(st), np.int8))
+            if e_odom is not None:
+                r = data.ref
+                sl = slice(i0, i1)
+                pos = frames.geodetic_to_map(r.lat[sl], r.lon[sl], r.h[sl], data.datum)
+                q = frames.q_nb_to_ros(r.q_nb[sl])
+                vb = frames.ned_velocity_to_body_flu(r.v_ned[sl], r.q_nb[sl])
+                wb = frames.frd_to_flu(r.w_nb_b[sl])
+                raw = e_odom.encode(st, px=pos[:, 0], py=pos[:, 1], pz=pos[:, 2], qx=q[:, 0], qy=q[:, 1],
+                                    qz=q[:, 2], qw=q[:, 3], vx=vb[:, 0], vy=vb[:, 1], vz=vb[:, 2],
+                                    wx=wb[:, 0], wy=wb[:, 1], wz=wb[:, 2])
+                blobs.append((TOPIC_ODOM, raw)); stamps.append(st); prio.append(np.ones(len(st), np.int8))
+            if g1 > gi:
+                sl = slice(gi, g1)
+                raw = e_fix.encode(gnss_ns[sl], lat=g_lat[sl], lon=g_lon[sl], alt=g.h[sl], cov=g_cov[sl])
+                blobs.append((TOPIC_FIX, raw)); stamps.append(gnss_ns[sl])
+                prio.append(np.full(g1 - gi, 2, np.int8))
+                gi = g1
+            # merge the chunk's messages in stamp order (ties: imu, odometry, fix)
+            which = np.concatenate([np.full(len(s), k, np.int16) for k, s in enumerate(stamps)])
+            local = np.concatenate([np.arange(len(s)) for s in stamps])
+            allst = np.concatenate(stamps)
+            order = np.lexsort((np.concatenate(prio), allst))
+            for j in order:
+                topic, arr = blobs[which[j]]
+                w.write(topic, int(allst[j]), arr[local[j]].tobytes())
+            report(i1 / n)
+        if gi < len(gnss_ns):
+            sl = slice(gi, len(gnss_ns))
+            raw = e_fix.encode(gnss_ns[sl], lat=g_lat[sl], lon=g_lon[sl], alt=g.h[sl], cov=g_cov[sl])
+            for k, s in enumerate(gnss_ns[sl]):
+                w.write(TOPIC_FIX, int(s), raw[k].tobytes())
+        counts = dict(w.counts)
+        w.close()
+        ok = True
+        return counts
+    except bagio.BagError as e:
+        raise BaseBagError(str(e)) from None
+    finally:
+        if not ok:
+            w.abort()
+
+
+# =====================================================================================================
+# sources
+# =====================================================================================================
+def _grid_ns(start_ns, end_ns, dt_ns):
+    """Stamps k*dt_ns (absolute axis) with start_ns <= stamp <= end_ns."""
+    k0 = -(-int(start_ns) // dt_ns)
+    k1 = int(end_ns) // dt_ns
+    if k1 - k0 < 1:
+        raise BaseBagError('time span shorter than two IMU samples')
+    return np.arange(k0, k1 + 1, dtype=np.int64) * dt_ns
+
+
+def _to_s(stamps_ns, base_ns):
+    """Trajectory time [s] of stamps: (stamp - base) exactly in int, then to float."""
+    return (np.asarray(stamps_ns, dtype=np.int64) - int(base_ns)) / 1e9
+
+
+def _reference_from_traj(traj, t):
+    s = traj.state(t)
+    return Reference(lat=s.lat, lon=s.lon, h=s.h, v_ned=s.v_ned, q_nb=s.q_nb, w_nb_b=s.w_nb_b), s
+
+
+def _simulated_gnss(stamps_ns, ref, gnss_dt_ns, lever, sigma_h, sigma_v, seed):
+    from . import gnss_sim
+    idx = gnss_sim.select_epochs(stamps_ns, gnss_dt_ns)
+    if idx.size < 1:
+        raise BaseBagError(f'no IMU stamp falls on the GNSS grid of {gnss_dt_ns / 1e9:g} s '
+                           '(choose --gnss-rate so that its period is a multiple of the IMU period)')
+    fx = gnss_sim.simulate_gnss(idx.astype(float), ref.lat[idx], ref.lon[idx], ref.h[idx], ref.q_nb[idx],
+                                lever_arm=lever, sigma_h=sigma_h, sigma_v=sigma_v, seed=seed)
+    return stamps_ns[idx], fx
+
+
+def _window_ns(t0_ns, t1_ns, window):
+    """Apply ``window = (start, end)`` offsets [s] from ``t0_ns`` (end None/0 = to the end)."""
+    if window is None:
+        return t0_ns, t1_ns
+    start, end = window
+    start = 0.0 if start is None else float(start)
+    if start < 0 or (end and end <= start):
+        raise BaseBagError(f'--start/--end: need 0 <= start < end, got {start}/{end}')
+    a = t0_ns + int(round(start * NS))
+    b = t1_ns if not end else min(t1_ns, t0_ns + int(round(float(end) * NS)))
+    if b <= a:
+        raise BaseBagError(f'--start {start} s is beyond the end of the data ({(t1_ns - t0_ns) / 1e9:.3f} s)')
+    return a, b
+
+
+def _clip_fixes(g_ns, fx, lo_ns, hi_ns):
+    """Keep the fixes with lo_ns <= stamp <= hi_ns."""
+    from .importers import GnssFixes
+    k = (g_ns >= lo_ns) & (g_ns <= hi_ns)
+    if not np.any(k):
+        raise BaseBagError(f'{fx.path}: no GNSS fix within the IMU time span')
+    if np.all(k):
+        return g_ns, fx
+    return g_ns[k], GnssFixes(t=fx.t[k], lat=fx.lat[k], lon=fx.lon[k], h=fx.h[k], sigma_ned=fx.sigma_ned[k],
+                              week=fx.week, path=fx.path, lines=None if fx.lines is None else fx.lines[k])
+
+
+def _gnss_seed(seed):
+    # an own stream for the GNSS noise, independent of the trajectory's generator of the same seed
+    return [int(seed), 0x6E55]
+
+
+def _datum(given, ref, gnss):
+    if given is not None:
+        return tuple(float(x) for x in given)
+    if ref is not None:
+        return float(ref.lat[0]), float(ref.lon[0]), float(ref.h[0])
+    return float(gnss.lat[0]), float(gnss.lon[0]), float(gnss.h[0])
+
+
+def synthetic(seed=1, duration=600.0, rate=200.0, gnss_rate=1.0, lever=None, sigma_h=None, sigma_v=None,
+              gps_week=DEFAULT_GPS_WEEK, datum=None, gnss_seed=None):
+    """Base data of a synthetic drive (``SyntheticDrive(seed, duration)``), starting at rest at second
+    0 of ``gps_week``: IMU at ``rate`` on the grid k/rate (k = 1..), reference at every IMU stamp,
+    GNSS simulated at ``gnss_rate`` (seeded by ``gnss_seed``, default derived from ``seed``)."""
+    from gnss_ins_ekf import inverse, trajectory
+
+    from . import gnss_sim
+    lever = gnss_sim.DEFAULT_LEVER_ARM if lever is None else lever
+    sigma_h = gnss_sim.DEFAULT_SIGMA_H if sigma_h is None else sigma_h
+    sigma_v = gnss_sim.DEFAULT_SIGMA_V if sigma_v is None else sigma_v
+    dt_ns = period_ns(rate)
+    gdt_ns = period_ns(gnss_rate, '--gnss-rate')
+    if not (math.isfinite(duration) and duration > 0):
+        raise BaseBagError(f'--duration must be > 0 s, got {duration!r}')
+    traj = trajectory.SyntheticDrive(seed, duration)
+    base = week_start_ns(gps_week)
+    n = int((int(round(duration * NS))) // dt_ns)
+    grid_ns = base + np.arange(n + 1, dtype=np.int64) * dt_ns
+    t = _to_s(grid_ns, base)
+    dth, dv = inverse.increments(traj, t)
+    stamps = grid_ns[1:]
+    ref, _ = _reference_from_traj(traj, t[1:])
+    g_ns, fx = _simulated_gnss(stamps, ref, gdt_ns, lever, sigma_h, sigma_v,
+                               _gnss_seed(seed) if gnss_seed is None else gnss_seed)
+    summ = traj.summary()
+    notes = [f'synthetic drive seed={seed} duration={duration:g} s: {summ["turns"]} turns, {summ["u_turns"]} U-turns, '
+             f'{summ["stops"]} stops, max speed {summ["max_speed"]:.1f} m/s',
+             f'GNSS simulated: sigma {sigma_h:g} m horizontal, {sigma_v:g} m vertical, lever arm {list(lever)} m FRD']
+    return BaseData(imu_ns=stamps, dt=np.diff(grid_ns) / 1e9, dtheta=dth, dvel=dv, ref=ref, gnss_ns=g_ns, gnss=fx,
+                    datum=_datum(datum, ref, fx), notes=notes)
+
+
+def spline_reference(fixes, lever, **spline_kw):
+    """``SplineTrajectory`` of the IMU point from antenna fixes (GnssFixes, t in s): a first spline
+    through the antenna fixes gives the attitude at the fixes; the fixes moved to the IMU point
+    (``gnss_sim.imu_positions``) are splined again.  Returns ``(trajectory, rms_h, rms_v)`` with the
+    residuals of the antenna model (IMU spline + C_nb lever arm) against the fixes [m]."""
+    from gnss_ins_ekf import earth, trajectory
+
+    from . import gnss_sim
+    try:
+        ant = trajectory.SplineTrajectory(fixes.t, fixes.lat, fixes.lon, fixes.h, fixes.sigma_ned, **spline_kw)
+        q = ant.state(fixes.t).q_nb
+        la, lo, hh = gnss_sim.imu_positions(fixes.lat, fixes.lon, fixes.h, q, lever)
+        imu = trajectory.SplineTrajectory(fixes.t, la, lo, hh, fixes.sigma_ned, **spline_kw)
+    except ValueError as e:
+        raise BaseBagError(f'{fixes.path}: {e}') from None
+    s = imu.state(fixes.t)
+    a_lat, a_lon, a_h = gnss_sim.antenna_positions(s.lat, s.lon, s.h, s.q_nb, lever)
+    r = earth.geodetic_to_ned(fixes.lat, fixes.lon, fixes.h, a_lat, a_lon, a_h)
+    return imu, float(np.sqrt(np.mean(np.sum(r[:, :2] ** 2, 1)))), float(np.sqrt(np.mean(r[:, 2] ** 2)))
+
+
+def trajectory_file(path, fmt='rtk', gnss='file', gnss_file=None, rate=200.0, gnss_rate=1.0, lever=None,
+                    sigma_h=None, sigma_v=None, gps_week=None, datum=None, seed=1, spline_kw=None, window=None):
+    """Base data from a reference trajectory file (``rtk`` positions or ``truthnav`` PVA).
+
+    GNSS: ``gnss='file'`` uses the fixes of ``gnss_file`` (default: the rtk file itself; real
+    errors), ``gnss='simulated'`` simulates them from the reference (seeded by ``seed``).
+    ``window = (start, end)`` [s from the first epoch] limits the bag (the spline uses every fix)."""
+    from gnss_ins_ekf import inverse, trajectory
+
+    from . import gnss_sim, importers
+    lever = gnss_sim.DEFAULT_LEVER_ARM if lever is None else lever
+    sigma_h = gnss_sim.DEFAULT_SIGMA_H if sigma_h is None else sigma_h
+    sigma_v = gnss_sim.DEFAULT_SIGMA_V if sigma_v is None else sigma_v
+    dt_ns = period_ns(rate)
+    gdt_ns = period_ns(gnss_rate, '--gnss-rate')
+    notes = []
+    if fmt == 'rtk':
+        fixes = importers.read_rtk(path)
+        week = DEFAULT_GPS_WEEK if gps_week is None else gps_week
+        traj, rms_h, rms_v = spline_reference(fixes, lever, **(spline_kw or {}))
+        notes.append(f'{path}: {len(fixes)} fixes, spline of the IMU point; antenna model vs fixes RMS '
+                     f'{100 * rms_h:.2f} cm horizontal, {100 * rms_v:.2f} cm vertical')
+        if gnss == 'file' and gnss_file is None:
+            gnss_file = path
+    elif fmt == 'truthnav':
+        pva = importers.read_truthnav(path)
+        week = pva.week if gps_week is None else gps_week
+        if gps_week is not None and gps_week != pva.week:
+            raise BaseBagError(f'{path}: --gps-week {gps_week} contradicts the file week {pva.week}')
+        try:
+            traj = trajectory.TabulatedPVA(pva.t, pva.lat, pva.lon, pva.h, pva.v_ned, *pva.rpy.T)
+        except ValueError as e:
+            raise BaseBagError(f'{path}: {e}') from None
+        notes.append(f'{path}: {len(pva)} PVA rows, GPS week {pva.week}')
+        if gnss == 'file' and gnss_file is None:
+            raise BaseBagError(f'{path}: a truth.nav file has no GNSS fixes: use --gnss simulated or '
+                               '--gnss-file FILE (rtk format)')
+    else:
+        raise BaseBagError(f'unknown trajectory format {fmt!r} (rtk or truthnav)')
+    base = week_start_ns(week)
+    t0_ns = base + int(round(traj.t_start * NS))
+    t1_ns = base + int(round(traj.t_end * NS))
+    grid_ns = _grid_ns(*_window_ns(t0_ns, t1_ns, window), dt_ns)
+    t = np.clip(_to_s(grid_ns, base), traj.t_start, traj.t_end)
+    dth, dv = inverse.increments(traj, t)
+    stamps = grid_ns[1:]
+    ref, _ = _reference_from_traj(traj, t[1:])
+    if gnss == 'file':
+        fx = importers.read_rtk(gnss_file)
+        g_ns, fx = _clip_fixes(base + importers.sow_to_ns(fx.t), fx, grid_ns[0], grid_ns[-1])
+        notes.append(f'GNSS: the fixes of {gnss_file} (real errors), {len(fx)} epochs')
+    elif gnss == 'simulated':
+        g_ns, fx = _simulated_gnss(stamps, ref, gdt_ns, lever, sigma_h, sigma_v, _gnss_seed(seed))
+        notes.append(f'GNSS simulated: sigma {sigma_h:g} m horizontal, {sigma_v:g} m vertical, '
+                     f'lever arm {list(lever)} m FRD, seed {seed}')
+    else:
+        raise BaseBagError(f'unknown --gnss {gnss!r} (file or simulated)')
+    return BaseData(imu_ns=stamps, dt=np.diff(grid_ns) / 1e9, dtheta=dth, dvel=dv, ref=ref, gnss_ns=g_ns, gnss=fx,
+                    datum=_datum(datum, ref, fx), notes=notes)
+
+
+def static_attitude(imu, mode='auto', tilt_window=60.0):
+    """Attitude ``[roll, pitch, yaw]`` [rad] (NED/FRD) of a static IMU record (ImuIncrements).
+
+    - ``header``: the file header's attitude as given;
+    - ``auto`` (default): roll and pitch by levelling the mean specific force of the whole record,
+      yaw from the header (when the file has one, else as ``align``) -- PSINS logs often carry 0
+      for roll/pitch in the header (``lasergyro.imu``: "maybe inaccurate"; its accelerometers show
+      0.93 deg pitch);
+    - ``align``: levelling and gyrocompassing: yaw from the horizontal part of the mean angular rate,
+      after removing the base's own tilting over the record (seen by the accelerometers: mean of the
+      first vs the last ``tilt_window`` seconds), which otherwise biases the heading of a disturbed
+      base (``lasergyro.imu``: 2.0 deg without, 0.3 deg from the header heading with it).
+    """
+    from gnss_ins_ekf import attitude
+    if mode == 'header':
+        if imu.rpy0 is None:
+            raise BaseBagError(f'{imu.path}: the file has no attitude header (use --attitude align)')
+        return np.asarray(imu.rpy0, dtype=float)
+    span = float(np.sum(imu.dt))
+    f = imu.dvel.sum(0) / span
+    roll = math.atan2(-f[1], -f[2])
+    pitch = math.atan2(f[0], math.hypot(f[1], f[2]))
+    if mode == 'auto' and imu.rpy0 is not None:
+        return np.array([roll, pitch, float(imu.rpy0[2])])
+    if mode not in ('auto', 'align'):
+        raise BaseBagError(f'unknown --attitude {mode!r} (auto, header or align)')
+    w = imu.dtheta.sum(0) / span
+    k = max(1, min(len(imu) // 4, int(round(tilt_window / imu.nominal_dt))))
+    f0 = imu.dvel[:k].sum(0) / imu.dt[:k].sum()
+    f1 = imu.dvel[-k:].sum(0) / imu.dt[-k:].sum()
+    dspan = float(np.sum(imu.dt[k // 2:len(imu) - k // 2]))
+    gn = float(np.linalg.norm(f))
+    tilt_rate = np.array([-(f1[1] - f0[1]) / gn, (f1[0] - f0[0]) / gn, 0.0]) / dspan
+    wl = attitude.euler_to_dcm([roll, pitch, 0.0]) @ (w - tilt_rate)
+    return np.array([roll, pitch, math.atan2(-wl[1], wl[0])])
+
+
+def _imu_window(imu, window):
+    if window is None:
+        return imu
+    t_first = imu.t[0] - imu.dt[0]
+    a, b = _window_ns(0, int(round((imu.t[-1] - t_first) * NS)), window)
+    k = (imu.t - imu.dt - t_first >= a / 1e9 - 1e-9) & (imu.t - t_first <= b / 1e9 + 1e-9)
+    if np.count_nonzero(k) < 2:
+        raise BaseBagError(f'{imu.path}: fewer than 2 IMU samples in the window {window}')
+    return dataclasses.replace(imu, t=imu.t[k], dt=imu.dt[k], dtheta=imu.dtheta[k], dvel=imu.dvel[k])
+
+
+def imu_file(path, fmt, gnss_file=None, position=None, rate=None, gnss_rate=1.0, lever=None, sigma_h=None,
+             sigma_v=None, gps_week=None, datum=None, seed=1, attitude_mode='auto', max_gap=1.0, window=None):
+    """Base data from a raw IMU file (``kfgins`` with a GNSS file, or a static ``psins`` log).
+    ``window = (start, end)`` [s from the first sample] selects the samples used (also for the
+    static attitude)."""
+    from gnss_ins_ekf import trajectory
+
+    from . import gnss_sim, importers
+    lever = gnss_sim.DEFAULT_LEVER_ARM if lever is None else lever
+    sigma_h = gnss_sim.DEFAULT_SIGMA_H if sigma_h is None else sigma_h
+    sigma_v = gnss_sim.DEFAULT_SIGMA_V if sigma_v is None else sigma_v
+    week = DEFAULT_GPS_WEEK if gps_week is None else gps_week
+    base = week_start_ns(week)
+    gdt_ns = period_ns(gnss_rate, '--gnss-rate')
+    notes = []
+    if fmt == 'kfgins':
+        if gnss_file is None:
+            raise BaseBagError(f'{path}: a kfgins IMU file needs --gnss FILE (rtk format): there is no '
+                               'reference trajectory to simulate GNSS from')
+        if position is not None:
+            raise BaseBagError(f'{path}: --position applies to a static psins record, not to kfgins')
+        imu = _imu_window(importers.read_kfgins_imu(path, max_gap=max_gap), window)
+        stamps = base + importers.sow_to_ns(imu.t)
+        notes.append(f'{path}: {len(imu)} IMU samples, nominal {1.0 / imu.nominal_dt:.6g} Hz; ' +
+                     imu.gaps.summary(path).split(': ', 1)[1])
+        fx = importers.read_rtk(gnss_file)
+        g_ns, fx = _clip_fixes(base + importers.sow_to_ns(fx.t), fx, stamps[0] - int(round(imu.dt[0] * NS)),
+                               stamps[-1])
+        notes.append(f'GNSS: the fixes of {gnss_file}, {len(fx)} epochs; no reference topic '
+                     '(the reference is the smoothed clean run)')
+        ref = None
+    elif fmt == 'psins':
+        imu = _imu_window(importers.read_psins_imu(path), window)
+        if position is not None:
+            lat, lon, h = math.radians(position[0]), math.radians(position[1]), float(position[2])
+        else:
+            lat, lon, h = imu.pos0
+        rpy = static_attitude(imu, attitude_mode)
+        stamps = base + importers.sow_to_ns(imu.t)
+        traj = trajectory.StaticTrajectory(lat, lon, h, rpy)
+        ref, _ = _reference_from_traj(traj, np.zeros(len(stamps)))
+        notes.append(f'{path}: static record, {len(imu)} samples at {1.0 / imu.nominal_dt:.6g} Hz; reference = '
+                     f'fixed position {math.degrees(lat):.8f} deg, {math.degrees(lon):.8f} deg, {h:.3f} m, '
+                     f'attitude ({attitude_mode}) roll {math.degrees(rpy[0]):.4f}, pitch {math.degrees(rpy[1]):.4f},'
+                     f' yaw {math.degrees(rpy[2]):.4f} deg')
+        if gnss_file is not None:
+            fx = importers.read_rtk(gnss_file)
+            g_ns, fx = _clip_fixes(base + importers.sow_to_ns(fx.t), fx, stamps[0] - int(round(imu.dt[0] * NS)),
+                                   stamps[-1])
+            notes.append(f'GNSS: the fixes of {gnss_file}')
+        else:
+            g_ns, fx = _simulated_gnss(stamps, ref, gdt_ns, lever, sigma_h, sigma_v, _gnss_seed(seed))
+            notes.append(f'GNSS simulated at the fixed position: sigma {sigma_h:g}/{sigma_v:g} m, lever arm '
+                         f'{list(lever)} m FRD, seed {seed}')
+    else:
+        raise BaseBagError(f'unknown IMU format {fmt!r} (kfgins or psins)')
+    if rate is not None and abs(rate * imu.nominal_dt - 1.0) > 1e-6:
+        raise BaseBagError(f'{path}: --rate {rate:g} Hz differs from the file rate '
+                           f'{1.0 / imu.nominal_dt:.6g} Hz (raw IMU files are not resampled)')
+    # interval lengths from the integer stamps (the consumers integrate rate x stamp difference)
+    dt = np.empty(len(stamps))
+    dt[1:] = np.diff(stamps) / 1e9
+    dt[0] = round(imu.dt[0] * NS) / 1e9
+    return BaseData(imu_ns=stamps, dt=dt, dtheta=imu.dtheta, dvel=imu.dvel, ref=ref, gnss_ns=g_ns, gnss=fx,
+                    datum=_datum(datum, ref, fx), notes=notes)
+
+
+# =====================================================================================================
+# command line
+# =====================================================================================================
+def _triple(name):
+    def parse(s):
+        parts = s.replace(' ', '').split(',')
+        try:
+            vals = [float(p) for p in parts]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'{name}: expected three comma-separated numbers, got {s!r}') from None
+        if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+            raise argparse.ArgumentTypeError(f'{name}: expected three finite comma-separated numbers, got {s!r}')
+        return tuple(vals)
+    return parse
+
+
+def _positive(name):
+    def parse(s):
+        try:
+            v = float(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'{name}: not a number: {s!r}') from None
+        if not (math.isfinite(v) and v > 0):
+            raise argparse.ArgumentTypeError(f'{name}: must be > 0, got {s!r}')
+        return v
+    return parse
+
+
+def _nonneg(name):
+    def parse(s):
+        try:
+            v = float(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'{name}: not a number: {s!r}') from None
+        if not (math.isfinite(v) and v >= 0):
+            raise argparse.ArgumentTypeError(f'{name}: must be >= 0, got {s!r}')
+        return v
+    return parse
+
+
+EPILOG = """\
+examples:
+  relacc-basebag synthetic --duration 600 --seed 1 -o bags/demo
+  relacc-basebag trajectory ../shared/data/kf-gins-rtk/GNSS-RTK.txt --format rtk --gnss file -o bags/wuhan
+  relacc-basebag trajectory truth.nav --format truthnav --gnss simulated -o bags/truth
+  relacc-basebag imu Leador-A15.txt --format kfgins --gnss GNSS-RTK.txt -o bags/a15
+  relacc-basebag imu ../shared/data/psins-lasergyro/lasergyro.imu --format psins -o bags/rlg
+
+The bag (ROS 2 MCAP directory) holds /imu/reference (sensor_msgs/Imu, FLU, mean rates over each
+interval, stamped at its end), /gnss/fix (antenna NavSatFix, ENU covariance), /reference/odometry
+(IMU point, map = ENU at the datum; when the source has a reference) and /datum.  Stamps are GPS
+time on the Unix axis: (315964800 + 604800*week) s + seconds of week (default week 2300).
+Values starting with '-' need the '=' form: --lever-arm=-0.1,0.2,0.3.
+"""
+
+
+def build_parser():
+    ap = argparse.ArgumentParser(
+        prog='relacc-basebag', formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG,
+        description='Make a base bag (clean IMU of a known trajectory, GNSS, reference) for the relacc player.')
+    common = argparse.ArgumentParser(add_help=False)
+    g = common.add_argument_group('output and common options')
+    g.add_argument('-o', '--output', required=True, metavar='OUT', help='bag directory to create')
+    g.add_argument('--overwrite', action='store_true', help='replace an existing bag directory at OUT')
+    g.add_argument('--gnss-rate', type=_positive('--gnss-rate'), default=1.0, metavar='HZ',
+                   help='simulated GNSS rate, on IMU stamps (default 1)')
+    g.add_argument('--lever-arm', type=_triple('--lever-arm'), default=None, metavar='X,Y,Z',
+                   help='antenna lever arm from the IMU, FRD [m] (default 0.136,-0.301,-0.184)')
+    g.add_argument('--sigma-h', type=_nonneg('--sigma-h'), default=None, metavar='M',
+                   help='simulated GNSS sigma north and east [m] (default 0.01)')
+    g.add_argument('--sigma-v', type=_nonneg('--sigma-v'), default=None, metavar='M',
+                   help='simulated GNSS sigma down [m] (default 0.02)')
+    g.add_argument('--seed', type=int, default=1, help='seed of the drive and of the simulated GNSS noise (default 1)')
+    g.add_argument('--gps-week', type=int, default=None, metavar='W',
+                   help=f'GPS week of files with seconds of week only (default {DEFAULT_GPS_WEEK})')
+    g.add_argument('--datum', type=_triple('--datum'), default=None, metavar='LAT,LON,H',
+                   help='origin of map [deg, deg, m] (default: first reference epoch, else first GNSS fix)')
+    g.add_argument('--imu-frame', default='imu_link', help='frame_id of the IMU (default imu_link)')
+    g.add_argument('--gnss-frame', default='gnss_link', help='frame_id of the GNSS antenna (default gnss_link)')
+    g.add_argument('--compression', choices=['none', 'zstd'], default='none', help='MCAP chunk compression')
+    g.add_argument('-q', '--quiet', action='store_true', help='no progress output')
+    win = argparse.ArgumentParser(add_help=False)
+    g = win.add_argument_group('time window (file sources)')
+    g.add_argument('--start', type=_nonneg('--start'), default=0.0, metavar='S',
+                   help='begin the bag this many seconds after the first epoch of the file (default 0)')
+    g.add_argument('--end', type=_positive('--end'), default=None, metavar='S',
+                   help='end the bag this many seconds after the first epoch of the file (default: the end)')
+    sub = ap.add_subparsers(dest='source', metavar='SOURCE', required=True)
+
+    s = sub.add_parser('synthetic', parents=[common], help='a synthetic land-vehicle drive',
+                       description='Synthetic drive (straights, turns, U-turns, stops, up to ~20 m/s), GNSS simulated.')
+    s.add_argument('--duration', type=_positive('--duration'), default=600.0, metavar='S', help='seconds (default 600)')
+    s.add_argument('--rate', type=_positive('--rate'), default=200.0, metavar='HZ', help='IMU rate (default 200)')
+
+    s = sub.add_parser('trajectory', parents=[common, win], help='a reference trajectory file (rtk or truth.nav)',
+                       description='Reference trajectory file: rtk positions (smoothing spline, attitude from '
+                                   'the velocity) or KF-GINS truth.nav PVA.')
+    s.add_argument('file', metavar='FILE')
+    s.add_argument('--format', choices=['rtk', 'truthnav'], default='rtk', help='file format (default rtk)')
+    s.add_argument('--gnss', choices=['file', 'simulated'], default=None,
+                   help="GNSS: the file's own fixes (rtk; real errors) or simulated (default: file for rtk, "
+                        'simulated for truthnav)')
+    s.add_argument('--gnss-file', default=None, metavar='RTK', help='take the GNSS fixes from this rtk file')
+    s.add_argument('--rate', type=_positive('--rate'), default=200.0, metavar='HZ', help='IMU rate (default 200)')
+
+    s = sub.add_parser('imu', parents=[common, win], help='a raw IMU file (kfgins or psins)',
+                       description='Raw IMU file as the base: kfgins increments with a GNSS file (no reference '
+                                   'topic), or a static psins log (reference = fixed position).')
+    s.add_argument('file', metavar='FILE')
+    s.add_argument('--format', choices=['kfgins', 'psins'], required=True)
+    s.add_argument('--gnss', default=None, metavar='FILE', help='GNSS fixes (rtk format)')
+    s.add_argument('--position', type=_triple('--position'), default=None, metavar='LAT,LON,H',
+                   help='fixed position of a static psins record [deg, deg, m] (default: its header)')
+    s.add_argument('--attitude', choices=['auto', 'header', 'align'], default='auto',
+                   help='static attitude: auto = levelled roll/pitch + header yaw (default), header, '
+                        'align = levelling + gyrocompassing')
+    s.add_argument('--max-gap', type=_positive('--max-gap'), default=1.0, metavar='S',
+                   help='refuse IMU time gaps longer than this (default 1 s; shorter gaps are kept and reported)')
+    s.add_argument('--rate', type=_positive('--rate'), default=None, metavar='HZ',
+                   help='expected IMU rate (checked against the file; raw files are not resampled)')
+    return ap
+
+
+def make(args):
+    """Run one parsed command line; returns ``(data, counts)``."""
+    if args.source == 'synthetic':
+        data = synthetic(seed=args.seed, duration=args.duration, rate=args.rate, gnss_rate=args.gnss_rate,
+                         lever=args.lever_arm, sigma_h=args.sigma_h, sigma_v=args.sigma_v,
+                         gps_week=DEFAULT_GPS_WEEK if args.gps_week is None else args.gps_week,
+                         datum=_datum_rad(args.datum))
+    elif args.source == 'trajectory':
+        gnss = args.gnss or ('file' if args.format == 'rtk' or args.gnss_file else 'simulated')
+        data = trajectory_file(args.file, fmt=args.format, gnss=gnss, gnss_file=args.gnss_file, rate=args.rate,
+                               gnss_rate=args.gnss_rate, lever=args.lever_arm, sigma_h=args.sigma_h,
+                               sigma_v=args.sigma_v, gps_week=args.gps_week, datum=_datum_rad(args.datum),
+                               seed=args.seed, window=(args.start, args.end))
+    else:
+        data = imu_file(args.file, args.format, gnss_file=args.gnss, position=args.position, rate=args.rate,
+                        gnss_rate=args.gnss_rate, lever=args.lever_arm, sigma_h=args.sigma_h, sigma_v=args.sigma_v,
+                        gps_week=args.gps_week, datum=_datum_rad(args.datum), seed=args.seed,
+                        attitude_mode=args.attitude, max_gap=args.max_gap, window=(args.start, args.end))
+    return data
+
+
+def _datum_rad(d):
+    if d is None:
+        return None
+    if not (-90 <= d[0] <= 90 and -180 <= d[1] <= 360):
+        raise BaseBagError(f'--datum {d}: latitude/longitude out of range')
+    return (math.radians(d[0]), math.radians(d[1]), float(d[2]))
+
+
+def main(argv=None):
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    from . import bagio, importers
+    say = (lambda m: None) if args.quiet else (lambda m: print(f'[relacc-basebag] {m}', file=sys.stderr, flush=True))
+    t0 = time.monotonic()
+    try:
+        out = os.fspath(args.output)
+        if os.path.exists(out) and not args.overwrite:
+            raise BaseBagError(f'{out}: exists already (use --overwrite to replace it)')
+        say(f'building the {args.source} base data ...')
+        data = make(args)
+        for n in data.notes:
+            say(n)
+        t1 = time.monotonic()
+        say(f'base data ready in {t1 - t0:.1f} s: {len(data.imu_ns)} IMU samples, {len(data.gnss_ns)} GNSS fixes'
+            + ('' if data.ref is not None else ', no reference'))
+        counts = write_base_bag(out, data, imu_frame=args.imu_frame, gnss_frame=args.gnss_frame,
+                                overwrite=args.overwrite,
+                                compression=None if args.compression == 'none' else args.compression,
+                                progress=_progress_printer(not args.quiet, 'writing'))
+    except (BaseBagError, importers.InputError, bagio.BagError) as e:
+        print(f'relacc-basebag: error: {" ".join(str(e).split())}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print('relacc-basebag: interrupted', file=sys.stderr)
+        return 130
+    span = (int(data.imu_ns[-1]) - int(data.imu_ns[0])) / 1e9
+    print(f'relacc-basebag: wrote {out}: ' + ', '.join(f'{k} {v}' for k, v in counts.items())
+          + f'; {span:.1f} s of data; {time.monotonic() - t0:.1f} s')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,503 @@
+"""relacc-basebag end to end: bags made by the CLI, read back with rosbags (independent of the encoder),
+checked against physics and exact truths:
+
+- CDR bytes of the batch encoders equal rosbags' own serialization;
+- synthetic drive: stamps exactly on the integer-ns grid, free INS of the bag's IMU reproduces the
+  bag's reference odometry (micrometres), body-frame twist vs differentiated ENU pose, GNSS antenna
+  = reference + C_nb lever arm + noise of the stated sigma;
+- real RTK drive (window, full-file spline): residuals, no attitude jump at standstill, the file's
+  own fixes in the bag, and the bag plays through the player node (every message byte-identical);
+- raw IMU: KF-GINS increment file round trip with a gap (reported) and no reference topic; the real
+  PSINS RLG log in FLU (gravity, earth rate, heading);
+- bad input: one line with file and line, exit 1, no traceback.
+"""
+import datetime
+import hashlib
+import json
+import math
+import pathlib
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from gnss_ins_ekf import earth, frames, inverse, strapdown, trajectory
+from graft_imu import bagio
+from graft_imu import basebag as bb
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+SUB = [str(ROOT / 'scripts' / 'ws-env'), 'python', str(ROOT / 'tests' / 'helpers' / 'raw_subscriber.py')]
+WEEK0_NS = (315964800 + 2300 * 604800) * 10 ** 9
+
+
+def run_cli(argv, capsys):
+    rc = bb.main([str(a) for a in argv])
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err
+
+
+def last_line(text):
+    """The error line: the last line of stderr (progress lines may precede it)."""
+    return text.rstrip('\n').split('\n')[-1]
+
+
+def read_bag(path, topics=None, stop=None):
+    """{topic: dict(log=int ns array, msgs=[decoded], raw=[bytes], type=str)} via rosbags (log time < stop)."""
+    out = {}
+    with bagio.BagReader(path) as r:
+        ts = r.typestore
+        for topic, msgtype, t, raw in r.messages(topics, stop_ns=stop):
+            d = out.setdefault(topic, dict(log=[], msgs=[], raw=[], type=msgtype))
+            d['log'].append(t)
+            d['raw'].append(bytes(raw))
+            d['msgs'].append(ts.deserialize_cdr(raw, msgtype))
+    for d in out.values():
+        d['log'] = np.asarray(d['log'], dtype=np.int64)
+    return out
+
+
+def stamps(d):
+    return np.array([m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec for m in d['msgs']], dtype=np.int64)
+
+
+def vec(msgs, attr):
+    return np.array([[getattr(getattr(m, attr), k) for k in 'xyz'] for m in msgs])
+
+
+def odom_arrays(msgs):
+    p = np.array([[m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z] for m in msgs])
+    q = np.array([[m.pose.pose.orientation.x, m.pose.pose.orientation.y, m.pose.pose.orientation.z,
+                   m.pose.pose.orientation.w] for m in msgs])
+    v = np.array([[m.twist.twist.linear.x, m.twist.twist.linear.y, m.twist.twist.linear.z] for m in msgs])
+    w = np.array([[m.twist.twist.angular.x, m.twist.twist.angular.y, m.twist.twist.angular.z] for m in msgs])
+    return p, q, v, w
+
+
+def datum_of(bag):
+    m = bag['/datum']['msgs'][0]
+    return math.radians(m.latitude), math.radians(m.longitude), m.altitude
+
+
+# --- encoders and time axis ------------------------------------------------------------------------------
+def test_batch_encoders_equal_rosbags_serialization():
+    ts = bagio.jazzy_typestore()
+    rng = np.random.default_rng(0)
+    n = 7
+    st = WEEK0_NS + 123_456_789 + 5_000_000 * np.arange(n, dtype=np.int64)
+    v = rng.normal(size=(n, 13))
+    cov = np.abs(rng.normal(size=(n, 9)))
+    raw_imu = bb.imu_encoder(ts, 'imu_link').encode(st, wx=v[:, 0], wy=v[:, 1], wz=v[:, 2], ax=v[:, 3],
+                                                    ay=v[:, 4], az=v[:, 5])
+    raw_fix = bb.navsatfix_encoder(ts, 'gnss_link').encode(st, lat=v[:, 0], lon=v[:, 1], alt=v[:, 2], cov=cov)
+    o = bb.odometry_encoder(ts, 'map', 'imu_link')
+    raw_odo = o.encode(st, **{k: v[:, j] for j, k in enumerate(o.offsets)})
+    for i in range(n):
+        hdr = {'stamp': int(st[i])}
+        imu = bagio.make_message(ts, bagio.IMU, {
+            'header': dict(hdr, frame_id='imu_link'), 'orientation': {'w': 1.0},
+            'orientation_covariance': [-1.0] + [0.0] * 8,
+            'angular_velocity': dict(zip('xyz', v[i, :3])), 'linear_acceleration': dict(zip('xyz', v[i, 3:6]))})
+        assert raw_imu[i].tobytes() == bagio.pad_cdr(ts.serialize_cdr(imu, bagio.IMU))
+        fix = bagio.make_message(ts, bagio.NAVSATFIX, {
+            'header': dict(hdr, frame_id='gnss_link'), 'status': {'status': 0, 'service': 1},
+            'latitude': v[i, 0], 'longitude': v[i, 1], 'altitude': v[i, 2], 'position_covariance': cov[i],
+            'position_covariance_type': 2})
+        assert raw_fix[i].tobytes() == bagio.pad_cdr(ts.serialize_cdr(fix, bagio.NAVSATFIX))
+        odo = bagio.make_message(ts, bagio.ODOMETRY, {
+            'header': dict(hdr, frame_id='map'), 'child_frame_id': 'imu_link',
+            'pose': {'pose': {'position': dict(zip('xyz', v[i, 0:3])), 'orientation': dict(zip('xyzw', v[i, 3:7]))}},
+            'twist': {'twist': {'linear': dict(zip('xyz', v[i, 7:10])), 'angular': dict(zip('xyz', v[i, 10:13]))}}})
+        assert raw_odo[i].tobytes() == bagio.pad_cdr(ts.serialize_cdr(odo, bagio.ODOMETRY))
+
+
+def test_time_axis():
+    gps0 = datetime.datetime(1980, 1, 6, tzinfo=datetime.timezone.utc)
+    want = (gps0 + datetime.timedelta(weeks=2300)).timestamp()
+    assert bb.week_start_ns(2300) == int(want) * 10 ** 9 == WEEK0_NS
+    assert bb.period_ns(200.0) == 5_000_000 and bb.period_ns(1.0) == 10 ** 9 and bb.period_ns(400) == 2_500_000
+    for bad in (3.0, 0.0, -1.0, float('nan')):
+        with pytest.raises(bb.BaseBagError):
+            bb.period_ns(bad)
+
+
+# --- synthetic drive ---------------------------------------------------------------------------------------
+@pytest.fixture(scope='module')
+def synth_bag(tmp_path_factory):
+    out = tmp_path_factory.mktemp('synth') / 'bag'
+    rc = bb.main(['synthetic', '--duration', '120', '--seed', '3', '-o', str(out), '-q'])
+    assert rc == 0
+    return out, read_bag(out)
+
+
+def test_synthetic_bag_layout_and_stamps(synth_bag):
+    _, bag = synth_bag
+    assert sorted(bag) == ['/datum', '/gnss/fix', '/imu/reference', '/reference/odometry']
+    imu, odo, fix = bag['/imu/reference'], bag['/reference/odometry'], bag['/gnss/fix']
+    k = np.arange(1, 24001, dtype=np.int64)
+    assert np.array_equal(stamps(imu), WEEK0_NS + 5_000_000 * k)           # exact integer grid
+    assert np.array_equal(stamps(odo), stamps(imu))
+    assert np.array_equal(stamps(fix), WEEK0_NS + 10 ** 9 * np.arange(1, 121, dtype=np.int64))
+    for d in (imu, odo, fix, bag['/datum']):
+        assert np.array_equal(d['log'], stamps(d))                          # log time = header stamp
+    m = imu['msgs'][0]
+    assert m.header.frame_id == 'imu_link' and m.orientation_covariance[0] == -1.0
+    assert not np.any(m.angular_velocity_covariance) and not np.any(m.linear_acceleration_covariance)
+    o = odo['msgs'][0]
+    assert o.header.frame_id == 'map' and o.child_frame_id == 'imu_link'
+    f = fix['msgs'][0]
+    assert f.header.frame_id == 'gnss_link' and f.position_covariance_type == 2 and f.status.status >= 0
+    np.testing.assert_allclose(np.asarray(f.position_covariance)[[0, 4, 8]], [1e-4, 1e-4, 4e-4], rtol=1e-12)
+    assert bag['/datum']['msgs'][0].header.frame_id == 'map'
+
+
+def test_synthetic_bag_physics(synth_bag):
+    _, bag = synth_bag
+    imu, odo = bag['/imu/reference'], bag['/reference/odometry']
+    st = stamps(imu)
+    t = (st - st[0]) / 1e9
+    dt = np.diff(np.r_[st[0] - 5_000_000, st]) / 1e9
+    gyro, acc = vec(imu['msgs'], 'angular_velocity'), vec(imu['msgs'], 'linear_acceleration')
+    datum = datum_of(bag)
+    p, q, vb, wb = odom_arrays(odo['msgs'])
+    lat, lon, h = frames.map_to_geodetic(p, datum)
+    # the drive starts at rest (on a slightly tilted road): |f| = normal gravity, mostly on FLU +z;
+    # the datum is the first epoch
+    assert np.linalg.norm(acc[0]) == pytest.approx(float(earth.gravity(lat[0], h[0])), rel=1e-9)
+    assert acc[0, 2] > 0.999 * np.linalg.norm(acc[0])
+    assert np.abs(p[0]).max() < 1e-6 and np.abs(vb[0]).max() < 1e-12
+    # free INS of the bag's IMU (FLU rates x dt -> FRD increments) reproduces the bag's reference
+    dth, dv = frames.ros_imu_to_increments(gyro, acc, dt)
+    q_nb = frames.ros_to_q_nb(q)
+    v_ned = frames.body_flu_velocity_to_ned(vb, q_nb)
+    hist = strapdown.run_free_ins(t, dth, dv, (lat[0], lon[0], h[0], v_ned[0], q_nb[0]))
+    err = earth.geodetic_to_ned(hist.lat, hist.lon, hist.h, lat, lon, h)
+    assert np.abs(err).max() < 1e-4, np.abs(err).max(0)                   # measured 7e-6 m over 120 s
+    assert np.abs(hist.v_ned - v_ned).max() < 1e-6
+    # twist = body FLU velocity: rotating it by the pose orientation (scipy, x-y-z-w) gives the ENU
+    # velocity of the differentiated pose; a land vehicle has no sideslip (|v_y| tiny vs speed)
+    # (the local-level ENU at the point: the step between neighbours in the local NED of the first)
+    v_enu = Rotation.from_quat(q).apply(vb)
+    step = frames.ned_to_enu(earth.geodetic_to_ned(lat[1:], lon[1:], h[1:], lat[:-1], lon[:-1], h[:-1]))
+    fd = step / np.diff(t)[:, None]
+    assert np.abs(fd - 0.5 * (v_enu[1:] + v_enu[:-1])).max() < 1e-4
+    speed = np.linalg.norm(vb, axis=1)
+    assert speed.max() > 5.0 and np.abs(vb[:, 1]).max() < 0.005 * speed.max()
+    # angular twist = body rate w.r.t. the local level frame: integrates to the orientation change
+    r = Rotation.from_quat(q)
+    rel = (r[:-1].inv() * r[1:]).as_rotvec() / np.diff(t)[:, None]
+    mid = 0.5 * (wb[1:] + wb[:-1])
+    assert np.abs(rel - mid).max() < 1e-4
+
+
+def test_synthetic_gnss_is_antenna_plus_noise(synth_bag):
+    _, bag = synth_bag
+    fix, odo = bag['/gnss/fix'], bag['/reference/odometry']
+    st_o = stamps(odo)
+    idx = np.searchsorted(st_o, stamps(fix))
+    p, q, _, _ = odom_arrays([odo['msgs'][i] for i in idx])
+    datum = datum_of(bag)
+    lat, lon, h = frames.map_to_geodetic(p, datum)
+    lever_enu = Rotation.from_quat(q).apply(frames.frd_to_flu(np.array([0.136, -0.301, -0.184])))
+    ant_enu = p + lever_enu
+    fl = np.radians([[m.latitude, m.longitude] for m in fix['msgs']])
+    fh = np.array([m.altitude for m in fix['msgs']])
+    meas_enu = frames.geodetic_to_map(fl[:, 0], fl[:, 1], fh, datum)
+    e = meas_enu - ant_enu
+    # 120 fixes: sample sigma within +-30 % (> 4 sigma of the estimate), mean within 4 sigma/sqrt(n)
+    sd = e.std(0)
+    assert 0.007 < sd[0] < 0.013 and 0.007 < sd[1] < 0.013 and 0.014 < sd[2] < 0.026, sd
+    assert np.all(np.abs(e.mean(0)) < 4 * np.array([0.01, 0.01, 0.02]) / math.sqrt(len(e)))
+    # lever arm matters: without it the residual would be about |lever| = 0.38 m
+    assert np.abs(meas_enu - p).max() > 0.15
+
+
+def test_synthetic_is_deterministic(tmp_path, synth_bag):
+    path, bag = synth_bag
+    out = tmp_path / 'again'
+    assert bb.main(['synthetic', '--duration', '120', '--seed', '3', '-o', str(out), '-q']) == 0
+    again = read_bag(out)
+    for topic in bag:
+        assert again[topic]['raw'] == bag[topic]['raw'], topic
+    d4 = bb.synthetic(seed=4, duration=20)
+    d3 = bb.synthetic(seed=3, duration=20)
+    assert not np.array_equal(d3.dtheta, d4.dtheta)
+
+
+# --- real RTK drive ------------------------------------------------------------------------------------------
+RTK_WINDOW = ('--start', '100', '--end', '400')     # 300 s with three stops and ~3 full turns of heading
+
+
+@pytest.fixture(scope='module')
+def rtk_bag(tmp_path_factory, shared_data):
+    out = tmp_path_factory.mktemp('rtk') / 'bag'
+    rtk = shared_data / 'kf-gins-rtk' / 'GNSS-RTK.txt'
+    rc = bb.main(['trajectory', str(rtk), '--format', 'rtk', '--gnss', 'file', *RTK_WINDOW, '-o', str(out), '-q'])
+    assert rc == 0
+    return out, read_bag(out), rtk
+
+
+def test_rtk_spline_residuals(shared_data):
+    from graft_imu import gnss_sim, importers
+    fixes = importers.read_rtk(shared_data / 'kf-gins-rtk' / 'GNSS-RTK.txt')
+    _traj, rms_h, rms_v = bb.spline_reference(fixes, gnss_sim.DEFAULT_LEVER_ARM)
+    assert rms_h < 0.02, rms_h                 # full file, measured 1.43 cm
+    assert rms_v < 0.04, rms_v                 # measured 2.22 cm (sigma_D median 2 cm)
+
+
+def test_rtk_bag_reference_and_fixes(rtk_bag):
+    _, bag, rtk = rtk_bag
+    from graft_imu import importers
+    odo, fix = bag['/reference/odometry'], bag['/gnss/fix']
+    st = stamps(odo)
+    assert st[0] == WEEK0_NS + (456250 + 100) * 10 ** 9 + 5_000_000 and len(st) == 60000
+    assert np.all(np.diff(st) == 5_000_000)
+    # the GNSS topic is the file's own fixes in the window, sigmas as covariance (ENU order)
+    f = importers.read_rtk(rtk)
+    k = (f.t >= 456350) & (f.t <= 456650)
+    assert np.array_equal(stamps(fix), WEEK0_NS + (f.t[k] * 1e9).round().astype(np.int64))
+    lat = np.array([m.latitude for m in fix['msgs']])
+    np.testing.assert_allclose(lat, np.degrees(f.lat[k]), rtol=0, atol=1e-12)
+    cov = np.array([np.asarray(m.position_covariance)[[0, 4, 8]] for m in fix['msgs']])
+    np.testing.assert_allclose(cov, f.sigma_ned[k][:, [1, 0, 2]] ** 2, rtol=1e-12)
+    # no attitude jumps at standstill: heading from the pose orientation (scipy, ENU/FLU)
+    p, q, vb, wb = odom_arrays(odo['msgs'])
+    speed = np.linalg.norm(vb, axis=1)
+    yaw = np.unwrap(Rotation.from_quat(q).as_euler('ZYX')[:, 0])
+    stopped = speed < 0.05
+    d = np.diff(np.r_[0, stopped.astype(int), 0])
+    runs = [(a, b) for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)) if b - a > 400]
+    assert len(runs) >= 3, runs                                    # three stops of > 2 s in the window
+    for a, b in runs:
+        assert abs(math.degrees(yaw[b - 1] - yaw[a])) < 0.1        # measured <= 0.01 deg over any stop
+    assert np.degrees(np.abs(wb[stopped])).max() < 0.5             # measured 0.09 deg/s
+    assert np.degrees(np.abs(np.diff(yaw))).max() < 0.5            # no step between 200 Hz samples
+    assert np.ptp(yaw) > math.radians(150)                          # it does turn while moving (188 deg)
+
+
+def _sha(raw):
+    return hashlib.sha256(raw).digest()
+
+
+def test_rtk_bag_plays_through_player(shared_data, ros2run, ros_env, tmp_path):
+    # a 60 s window (24k messages) keeps the DDS part short on a loaded 2-core machine
+    path = tmp_path / 'bag'
+    rc = bb.main(['trajectory', str(shared_data / 'kf-gins-rtk' / 'GNSS-RTK.txt'), '--start', '150', '--end', '210',
+                  '-o', str(path), '-q'])
+    assert rc == 0
+    bag = read_bag(path)
+    topics = ['/imu/reference:sensor_msgs/msg/Imu', '/gnss/fix:sensor_msgs/msg/NavSatFix',
+              '/reference/odometry:nav_msgs/msg/Odometry']
+    out = tmp_path / 'sub'
+    sub = subprocess.Popen(SUB + ['--out', str(out), '--timeout', '100'] + topics, env=ros_env,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(0.5)
+    player = subprocess.Popen(list(ros2run) + ['graft_imu', 'player_node', '--ros-args', '-p', f'bag:={path}',
+                                               '-p', 'wait_timeout:=60.0'],
+                              env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _, perr = player.communicate(timeout=120)
+        _, serr = sub.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        player.kill()
+        sub.kill()
+        pytest.fail('player or subscriber timed out')
+    assert player.returncode == 0, perr[-3000:] + '\nsubscriber:\n' + sub.communicate()[1][-3000:]
+    assert sub.returncode == 0, serr[-3000:]
+    assert 'Traceback' not in perr
+    summary = json.loads((out / 'summary.json').read_text())
+    for name, s in summary['topics'].items():
+        want = [_sha(r) for r in bag[name]['raw']]
+        raw = (out / f'{s["index"]}.sha').read_bytes()
+        got = [raw[i:i + 32] for i in range(0, len(raw), 32)]
+        assert s['count'] == s['announced'] == len(want), name
+        assert got == want, name
+    dm = bag['/datum']['msgs'][0]
+    assert summary['datum']['lat'] == pytest.approx(dm.latitude, abs=1e-12)
+
+
+def test_rtk_simulated_gnss_option(shared_data, tmp_path, capsys):
+    out = tmp_path / 'sim'
+    rtk = shared_data / 'kf-gins-rtk' / 'GNSS-RTK.txt'
+    rc, _, err = run_cli(['trajectory', rtk, '--gnss', 'simulated', '--sigma-h', '0.05', '--start', '10',
+                          '--end', '40', '--gnss-rate', '2', '-o', out], capsys)
+    assert rc == 0, err
+    bag = read_bag(out)
+    fs = stamps(bag['/gnss/fix'])
+    assert np.array_equal(fs, WEEK0_NS + (456260 * 10 ** 9) + 500_000_000 * np.arange(1, 61))
+    c = np.asarray(bag['/gnss/fix']['msgs'][0].position_covariance)
+    np.testing.assert_allclose(c[[0, 4, 8]], [0.0025, 0.0025, 0.0004], rtol=1e-12)
+    assert 'GNSS simulated' in err
+
+
+# --- truth.nav --------------------------------------------------------------------------------------------------
+def test_truthnav_bag_follows_the_table(tmp_path, capsys):
+    drive = trajectory.SyntheticDrive(5, 40.0)
+    tt = np.arange(0.0, 40.0 + 1e-9, 0.1)
+    s = drive.state(tt)
+    sow0 = 345600.0
+    rows = [f'2301 {sow0 + a:.3f} {math.degrees(la):.12f} {math.degrees(lo):.12f} {hh:.6f} '
+            f'{v[0]:.9f} {v[1]:.9f} {v[2]:.9f} {r[0]:.9f} {r[1]:.9f} {r[2]:.9f}'
+            for a, la, lo, hh, v, r in zip(tt, s.lat, s.lon, s.h, s.v_ned, np.degrees(s.rpy))]
+    f = tmp_path / 'truth.nav'
+    f.write_text('\n'.join(rows) + '\n')
+    out = tmp_path / 'tn'
+    rc, _, err = run_cli(['trajectory', f, '--format', 'truthnav', '-o', out, '-q'], capsys)
+    assert rc == 0, err
+    bag = read_bag(out)
+    st = stamps(bag['/reference/odometry'])
+    assert st[0] == bb.week_start_ns(2301) + int(sow0 * 1e9) + 5_000_000   # the file's own week
+    # at the table times the reference passes through the tabulated positions (exact interpolation)
+    p, q, vb, _ = odom_arrays(bag['/reference/odometry']['msgs'])
+    lat, lon, h = frames.map_to_geodetic(p, datum_of(bag))
+    k = np.arange(19, len(st), 20)                                  # every 0.1 s
+    e = earth.geodetic_to_ned(lat[k], lon[k], h[k], s.lat[1:], s.lon[1:], s.h[1:])
+    assert np.abs(e).max() < 1e-4
+    assert len(bag['/gnss/fix']['msgs']) == 40                      # simulated by default for truthnav
+    # --gnss file without a GNSS file: clear error
+    rc, _, err = run_cli(['trajectory', f, '--format', 'truthnav', '--gnss', 'file', '-o', tmp_path / 'x'], capsys)
+    assert rc == 1 and 'has no GNSS fixes' in err and str(f) in err
+
+
+# --- raw IMU: KF-GINS increments ---------------------------------------------------------------------------------
+def _kfgins_files(tmp_path, drop=()):
+    drive = trajectory.SyntheticDrive(2, 30.0)
+    grid = np.arange(0, 6001) * 0.005
+    dth, dv = inverse.increments(drive, grid)
+    sow = 456300.0 + grid[1:]
+    keep = np.ones(len(sow), bool)
+    keep[list(drop)] = False
+    rows = [f'{t:.3f} ' + ' '.join(repr(float(x)) for x in np.r_[a, b])
+            for t, a, b, kk in zip(sow, dth, dv, keep) if kk]
+    imu = tmp_path / 'imu.txt'
+    imu.write_text('\n'.join(rows) + '\n')
+    s = drive.state(np.arange(1.0, 30.5, 1.0))
+    g = tmp_path / 'gnss.txt'
+    g.write_text('\n'.join(f'{456300 + k + 1:.3f} {math.degrees(a):.10f} {math.degrees(b):.10f} {c:.4f} 0.010 0.010 0.020'
+                           for k, (a, b, c) in enumerate(zip(s.lat, s.lon, s.h))) + '\n')
+    return imu, g, sow[keep], dth[keep], dv[keep]
+
+
+def test_kfgins_imu_round_trip_with_gap(tmp_path, capsys):
+    imu, g, sow, dth, dv = _kfgins_files(tmp_path, drop=range(1000, 1010))
+    out = tmp_path / 'k'
+    rc, _, err = run_cli(['imu', imu, '--format', 'kfgins', '--gnss', g, '-o', out], capsys)
+    assert rc == 0, err
+    assert '1 IMU gap(s)' in err and 'largest 0.055 s ending at line 1001' in err
+    bag = read_bag(out)
+    assert '/reference/odometry' not in bag                          # no reference for a raw IMU file
+    st = stamps(bag['/imu/reference'])
+    assert np.array_equal(st, WEEK0_NS + (sow * 1e9).round().astype(np.int64))
+    dt = np.diff(np.r_[st[0] - 5_000_000, st]) / 1e9
+    assert dt[1000] == pytest.approx(0.055, abs=1e-12)                # the gap sample's actual interval
+    d2, v2 = frames.ros_imu_to_increments(vec(bag['/imu/reference']['msgs'], 'angular_velocity'),
+                                          vec(bag['/imu/reference']['msgs'], 'linear_acceleration'), dt)
+    np.testing.assert_allclose(d2, dth, rtol=1e-14, atol=1e-20)      # rate x dt = the file's increments
+    np.testing.assert_allclose(v2, dv, rtol=1e-14, atol=1e-20)
+    assert len(bag['/gnss/fix']['msgs']) == 30
+    dm = bag['/datum']['msgs'][0]                                     # datum = first GNSS fix
+    assert dm.latitude == pytest.approx(bag['/gnss/fix']['msgs'][0].latitude, abs=1e-13)
+    # a gap above --max-gap is refused, naming file and line
+    rc, _, err = run_cli(['imu', imu, '--format', 'kfgins', '--gnss', g, '--max-gap', '0.05', '-o', tmp_path / 'k2'],
+                         capsys)
+    assert rc == 1 and last_line(err).startswith(f'relacc-basebag: error: {imu}:1001: IMU gap of 0.055 s')
+
+
+# --- raw IMU: the real PSINS RLG log -------------------------------------------------------------------------------
+def test_psins_bag_in_flu(shared_data, tmp_path, capsys):
+    f = shared_data / 'psins-lasergyro' / 'lasergyro.imu'
+    out = tmp_path / 'p'
+    rc, _, err = run_cli(['imu', f, '--format', 'psins', '-o', out], capsys)
+    assert rc == 0, err
+    n = 184718
+    st, w, a = np.empty(n, np.int64), np.empty((n, 3)), np.empty((n, 3))
+    with bagio.BagReader(out) as r:
+        ts = r.typestore
+        for k, (_t, mt, _lt, raw) in enumerate(r.messages(['/imu/reference'])):
+            m = ts.deserialize_cdr(raw, mt)
+            st[k] = m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec
+            w[k] = m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z
+            a[k] = m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z
+        first = r.start_ns
+    assert k == n - 1 and np.array_equal(st, WEEK0_NS + 10_000_000 * np.arange(1, n + 1))
+    w, a = w.mean(0), a.mean(0)
+    bag = read_bag(out, ['/reference/odometry', '/datum'], stop=first + 1)
+    lat, h = math.radians(34.246048), 380.0
+    assert abs(np.linalg.norm(a) / float(earth.gravity(lat, h)) - 1) < 1e-4    # gravity, 0.01 %
+    assert a[2] > 0.999 * np.linalg.norm(a)                                   # +z up in FLU (tilt 0.9 deg)
+    assert abs(np.linalg.norm(w) / earth.OMEGA_IE - 1) < 0.02                  # earth rate, 2 %
+    assert w[2] > 0 and w[2] == pytest.approx(earth.OMEGA_IE * math.sin(lat), rel=0.02)   # up component
+    # reference: fixed header position, attitude = levelled roll/pitch + header yaw (ENU yaw = 90 - 90.6 deg)
+    p, q, vb, _ = odom_arrays(bag['/reference/odometry']['msgs'])
+    assert np.abs(p).max() < 1e-9 and np.abs(vb).max() == 0.0
+    yaw_enu = Rotation.from_quat(q[0]).as_euler('ZYX', degrees=True)[0]
+    assert yaw_enu == pytest.approx(-0.6, abs=1e-9)
+    # with that attitude the specific force is vertical and the horizontal earth rate points north
+    r = Rotation.from_quat(q[0])
+    a_enu, w_enu = r.apply(a), r.apply(w)
+    assert math.hypot(a_enu[0], a_enu[1]) < 1e-9 * np.linalg.norm(a)
+    ang = math.degrees(math.atan2(w_enu[0], w_enu[1]))                     # east of north
+    assert abs(ang) < 2.5, ang          # measured 2.01 deg (0.34 deg with the base's tilting removed,
+    #                                     see test_importers.test_psins_real_rlg_against_earth_model)
+    dm = bag['/datum']['msgs'][0]
+    assert (dm.latitude, dm.longitude, dm.altitude) == pytest.approx((34.246048, 108.909664, 380.0), abs=1e-9)
+
+
+# --- bad input -------------------------------------------------------------------------------------------------------
+def test_bad_input_one_line_no_traceback(tmp_path):
+    rtk = tmp_path / 'bad.txt'
+    rtk.write_text('456250.000 30.44 114.47 21.0 0.01 0.01 0.02\n456251.000 30.44 114.47 2x.0 0.01 0.01 0.02\n')
+    p = subprocess.run([str(ROOT / 'scripts' / 'ws-env'), 'relacc-basebag', 'trajectory', str(rtk), '-o',
+                        str(tmp_path / 'o')], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 1
+    assert last_line(p.stderr) == f"relacc-basebag: error: {rtk}:2: malformed number '2x.0' in column 4", p.stderr
+    assert 'Traceback' not in p.stderr and not (tmp_path / 'o').exists()
+
+
+@pytest.mark.parametrize('case', ['columns', 'time', 'exists', 'psins_columns', 'kfgins_no_gnss', 'rate'])
+def test_bad_input_cases(tmp_path, capsys, case):
+    good = '456250.000 30.44 114.47 21.0 0.01 0.01 0.02\n'
+    out = tmp_path / 'o'
+    if case == 'columns':
+        f = tmp_path / 'r.txt'
+        f.write_text(good + '456251.000 30.44 114.47 21.0 0.01 0.01\n')
+        argv, want = ['trajectory', f, '-o', out], f'{f}:2: expected 7 columns'
+    elif case == 'time':
+        f = tmp_path / 'r.txt'
+        f.write_text(good + good.replace('456250', '456249'))
+        argv, want = ['trajectory', f, '-o', out], f'{f}:2: time not increasing'
+    elif case == 'exists':
+        out.mkdir()
+        argv, want = ['synthetic', '--duration', '5', '-o', out], f'{out}: exists already'
+    elif case == 'psins_columns':
+        f = tmp_path / 'x.imu'
+        f.write_text('% c\n0 0 0 0 0 0\n34 108 380 0 10 9.78\n0.1 0.1 0.1 125 125 125\n0 0 2 0 0 80\n0 0 2 0 80\n')
+        argv, want = ['imu', f, '--format', 'psins', '-o', out], f'{f}:6: expected 6 columns'
+    elif case == 'kfgins_no_gnss':
+        f = tmp_path / 'i.txt'
+        f.write_text('456300.005 0 0 0 0 0 -0.049\n456300.010 0 0 0 0 0 -0.049\n')
+        argv, want = ['imu', f, '--format', 'kfgins', '-o', out], f'{f}: a kfgins IMU file needs --gnss FILE'
+    else:
+        argv, want = ['synthetic', '--duration', '5', '--rate', '3', '-o', out], '--rate 3 Hz does not give'
+    rc, stdout, err = run_cli(argv, capsys)
+    assert rc == 1
+    assert last_line(err).startswith(f'relacc-basebag: error: {want}'), err
+    assert err.count('relacc-basebag: error:') == 1 and 'Traceback' not in err
+    if case != 'exists':
+        assert not out.exists()
+
+
+def test_help_is_clear(capsys):
+    with pytest.raises(SystemExit) as e:
+        bb.main(['--help'])
+    assert e.value.code == 0
+    text = capsys.readouterr().out
+    for word in ('synthetic', 'trajectory', 'imu', '/imu/reference', '/gnss/fix', '/reference/odometry'):
+        assert word in text
+    with pytest.raises(SystemExit) as e:
+        bb.main(['imu', '--help'])
+    text = capsys.readouterr().out
+    for word in ('--format', 'kfgins', 'psins', '--position', '--gnss', '--max-gap', '--lever-arm', '--rate'):
+        assert word in text
