@@ -1,0 +1,69 @@
+# Default configuration of the experiment (relacc-experiment BAG --config config/experiment.yaml,
+# scripts/run_experiment.sh BAG [CONFIG]).  Every key is optional; missing keys take these values
+# (relacc_analyzer.experiment.DEFAULTS).  See docs/experiment.md.
+
+# Injected IMU grades (built-in navigation | tactical | mems, or grade-file paths) and error classes
+# (paper eq. 18-19): every class of every grade is one chain player -> graft -> ekf -> analyzer.
+grades: [tactical, mems]
+classes: [abias, asf, awn, gbias, gsf, gwn, all]
+# The clean chain (class none) is processed with this grade's filter model and smoothed: its
+# smoothed solution is the reference of every error (the paper's "reference true values").
+include_clean: true
+reference_grade: navigation
+
+# Seeds.  common: every class and grade uses `seed` (the `all` run then holds exactly the six
+# single-class error realisations; both grades see the same normal sequences scaled by their own
+# sigmas).  per_grade: grade k of `grades` uses seed + 1000 k.
+seed: 1
+seed_policy: common
+# Gauss-Markov correlation time [s] of the injected biases and scale factors (0 = the grade file's
+# value, 1 h for the built-in grades).  The filter uses the same (ekf: correlation_time).
+correlation_time: 0.0
+
+# Chains run at once (0 = number of CPU cores); each has its own ROS_DOMAIN_ID from this range
+# (held with a lock file, so parallel chains and experiments never share one).
+jobs: 0
+domains: [120, 230]
+results_dir: results
+# Hang detector per chain [s] (0 = 600 s + 3 x the bag duration); the experiment stops when a
+# chain exceeds it.  stop_grace: seconds given to interrupted nodes before SIGKILL.
+run_timeout: 0.0
+stop_grace: 3.0
+
+# player_node: rate 0 = as fast as lossless; window start/end [s from the first message, end 0 =
+# to the end]; topics empty = auto-detect (the only Imu / NavSatFix / map Odometry topic).
+player:
+  rate: 0.0
+  start: 0.0
+  end: 0.0
+  imu_topic: ''
+  gnss_topic: ''
+  reference_topic: ''
+
+# graft_node: nominal_rate [Hz] gives the first sample its dt (0 = it only starts the clock and
+# is dropped, in every chain alike).
+graft:
+  nominal_rate: 0.0
+
+# ekf_node parameter overrides (see src/gnss_ins_ekf/config/ekf_node.yaml).  The experiment sets
+# grade (the chain's filter grade), smooth, imu_rate (the bag's IMU rate), init (reference when the
+# bag has a reference topic, else auto_level) and summary_file itself.  The lever arm IMU -> GNSS
+# antenna [m, FRD] is not stored in a bag: the default is the one relacc-basebag simulates (the
+# KF-GINS data set's); set yours for your own bag.
+ekf:
+  lever_arm: [0.136, -0.301, -0.184]
+
+# analyzer_node: reference auto = record the bag's reference topic too when it has one (errors
+# against it in the MCAP files); none = record the solutions only (faster).  The report's errors
+# are always against the smoothed clean run (the paper's definition).
+analyzer:
+  reference: auto
+  compression: zstd
+  adev_engine: numba
+
+# relacc-report: the short-term band of eq. (20) [s], tau grid, ADEV engine, figures.
+report:
+  band: [0.005, 1.0]
+  grid: octave
+  engine: numba
+  figures: true

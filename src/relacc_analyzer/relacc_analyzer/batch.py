@@ -1,0 +1,298 @@
+"""Batch mode of the experiment: the chains of :mod:`relacc_analyzer.experiment` in-process, no ROS.
+
+    relacc-experiment BAG --batch [...]
+
+For each chain the same cores, fed the same numbers in the same way as the nodes, so that the run
+directories -- and hence every table of the report -- are identical to the ROS run's:
+
+- **bag** (player_node): ``graft_imu.bagio`` reads the window that ``player_node.plan_playback``
+  plans (same topics, same window, same datum); messages are the raw CDR the player publishes.
+- **graft** (graft_node): stamps and mean rates decoded from the CDR exactly as ``GraftCore``
+  does (``graft_node.imu_layout`` + the same ``struct`` unpacking); time ``(stamp - first stamp) /
+  1e9``; ``graft_imu.errors.Grafter.graft_arrays`` (bit-identical to the node's per-message
+  ``Grafter.push``, per graft_imu.errors); the rejected samples (the first one with
+  ``nominal_rate`` 0) dropped as the node drops them.
+- **EKF** (ekf_node): the node's own parameter check (``ekf_node.check_params``), its
+  ``EkfStream`` for datum, initial state and fixes (same decoded doubles: the node deserializes the
+  NavSatFix and the reference Odometry, bagio/rosbags decode the same bytes), and for the IMU either
+  the node's per-sample path (``exact_stream``) or, by default, the same arithmetic over whole
+  arrays: filter time ``(stamp - T0) / 1e9``, interval = stamp difference of accepted samples
+  (``1 / imu_rate`` for the first), ``frames.ros_imu_to_increments``, then
+  ``GnssInsEkf.add_imu_arrays`` (bit-identical to per-sample ``add_imu``, per gnss_ins_ekf.ekf).
+  When the filter rejects any sample, the array path does not apply (the node's interval then
+  spans the rejected sample) and the chain is rerun through the per-sample path.  Outputs through
+  ``ekf_node.solution_to_ros`` (the node's boundary conversion).
+- **analyzer** (analyzer_node): run directories written with ``runs.write_run`` and the metadata
+  the node writes; the rate from ``analyzer_node.estimate_rate``; the bag reference decoded with
+  ``analyzer_node.decode_odometry`` when the analyzer records it.
+
+Chains run in ``jobs`` worker processes (fork: the bag is read once, before the workers start).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import multiprocessing
+import os
+import struct
+import time
+from pathlib import Path
+
+import numpy as np
+
+NS = 1_000_000_000
+
+
+@dataclasses.dataclass
+class BagData:
+    """The window of the bag the player replays, decoded once."""
+    bag: str
+    imu_ns: np.ndarray          # (N,) int64 header stamps
+    gyro: np.ndarray            # (N, 3) FLU mean rates as in the CDR
+    acc: np.ndarray             # (N, 3)
+    q_xyzw: np.ndarray          # (N, 4) orientation field
+    q_cov0: np.ndarray          # (N,) orientation_covariance[0]
+    frame_id: str
+    fixes: list                 # (ns, lat_deg, lon_deg, alt, cov9 tuple, cov_type, status)
+    ref_ns: np.ndarray | None
+    ref_vals: np.ndarray | None  # (M, 10) position, orientation xyzw, twist linear (as the analyzer)
+    datum_deg: tuple
+    datum_source: str
+
+
+def read_bag(bag, player_cfg):
+    """Decode the IMU, GNSS and reference messages of the window ``player_node`` would replay."""
+    from graft_imu.bagio import BagReader
+    from graft_imu.graft_node import O_F, O_QCOV, O_QUAT, O_W, imu_layout
+    from graft_imu.player_node import plan_playback
+    from .analyzer_node import decode_odometry
+    p = {k: v for k, v in player_cfg.items() if k in ('rate', 'start', 'end', 'imu_topic', 'gnss_topic',
+                                                        'reference_topic')}
+    p['bag'] = str(bag)
+    with BagReader(bag) as reader:
+        plan = plan_playback(reader, p)
+        imu_t, gnss_t, ref_t = plan.roles['imu'], plan.roles['gnss'], plan.roles['reference']
+        n = plan.counts[imu_t]
+        imu_ns = np.empty(n, np.int64)
+        gyro, acc, q4, qc0 = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4)), np.empty(n)
+        fixes, ref_ns, ref_vals = [], [], []
+        frame_id = None
+        k = 0
+        topics = [t for t in (imu_t, gnss_t, ref_t) if t]
+        for topic, msgtype, _t, raw in reader.messages(topics, plan.start_ns, plan.stop_ns):
+            if topic == imu_t:
+                e, st, base = imu_layout(raw)
+                imu_ns[k] = st
+                gyro[k] = struct.unpack_from(e + '3d', raw, base + O_W)
+                acc[k] = struct.unpack_from(e + '3d', raw, base + O_F)
+                q4[k] = struct.unpack_from(e + '4d', raw, base + O_QUAT)
+                qc0[k] = struct.unpack_from(e + 'd', raw, base + O_QCOV)[0]
+                if frame_id is None:
+                    slen = struct.unpack_from(e + 'I', raw, 12)[0]
+                    frame_id = bytes(raw[16:15 + slen]).decode('utf-8', 'replace')
+                k += 1
+            elif topic == gnss_t:
+                m = reader.decode(msgtype, raw)
+                fixes.append((int(m.header.stamp.sec) * NS + int(m.header.stamp.nanosec),
+                              float(m.latitude), float(m.longitude), float(m.altitude),
+                              tuple(float(x) for x in m.position_covariance),
+                              int(m.position_covariance_type), int(m.status.status)))
+            else:
+                st, _fid, _child, v = decode_odometry(raw)
+                ref_ns.append(st)
+                ref_vals.append(v)
+    return BagData(str(bag), imu_ns[:k], gyro[:k], acc[:k], q4[:k], qc0[:k],
+                   frame_id or 'imu_link', fixes,
+                   np.array(ref_ns, np.int64) if ref_ns else None,
+                   np.array(ref_vals, np.float64) if ref_vals else None,
+                   tuple(float(x) for x in plan.datum), plan.datum_source)
+
+
+# --- graft -----------------------------------------------------------------------------------------
+def graft(data, error_class, grade_spec, seed, correlation_time=0.0, nominal_rate=0.0):
+    """What graft_node publishes: ``(keep (N,) bool, gyro (M, 3), acc (M, 3), counts)``."""
+    from graft_imu.errors import Grafter
+    from graft_imu.graft_node import check_params
+    p = check_params({'error_class': error_class, 'grade': '' if error_class == 'none' else grade_spec,
+                      'seed': int(seed), 'correlation_time': float(correlation_time),
+                      'nominal_rate': float(nominal_rate)})
+    g = Grafter(p['grade_obj'], p['error_class'], p['seed'], nominal_rate_hz=p['nominal_rate'] or None)
+    t = (data.imu_ns - data.imu_ns[0]) / 1e9
+    r = g.graft_arrays(t, data.gyro, data.acc)
+    c = dict(g.counts)
+    counts = {'received': c['received'], 'processed': c['processed'], 'rejected': c['rejected'],
+              'published': int(r.keep.sum()), 'announced': int(data.imu_ns.size)}
+    return r.keep, r.omega, r.f, counts
+
+
+# --- EKF -------------------------------------------------------------------------------------------
+def ekf_options(params):
+    """The ekf_node's own validation of its parameters (ROS-only keys dropped)."""
+    from gnss_ins_ekf import ekf_node
+    p = {k: v for k, v in params.items() if k in ekf_node.PARAMS}
+    p['summary_file'] = ''              # the node's file; batch records the counts in run.json
+    return ekf_node.check_params(p)
+
+
+def _stream(o, data, init_mode):
+    from gnss_ins_ekf import ekf_node
+    ini = ekf_node.make_initialiser(init_mode, o)
+    st = ekf_node.EkfStream(o['imu_model'], o['config'], ini, live=False,
+                            max_gnss_latency=o['max_gnss_latency'], datum_fallback=o['datum'])
+    st.set_datum(*data.datum_deg, 'topic /datum')
+    if init_mode == 'reference':
+        if data.ref_ns is None:
+            raise ValueError(f'{data.bag}: EKF init reference, but the bag has no reference topic')
+        v = data.ref_vals[0]
+        st.on_reference(int(data.ref_ns[0]), tuple(v[0:3]), tuple(v[3:7]), tuple(v[7:10]))
+        st.reference_complete()
+    for f in data.fixes:
+        st.on_gnss(*f)
+    st.gnss_complete()
+    return st
+
+
+def _imu_samples(ns, gyro, acc, q, qc0):
+    from gnss_ins_ekf.ekf_node import ImuSample
+    for i in range(ns.shape[0]):
+        yield ImuSample(int(ns[i]), tuple(gyro[i].tolist()), tuple(acc[i].tolist()), tuple(q[i].tolist()),
+                        float(qc0[i]))
+
+
+def run_ekf(o, data, init_mode, ns, gyro, acc, q, qc0, exact_stream=False):
+    """The EKF node's processing of the grafted stream.  Returns ``(stamps (K,), forward Solution,
+    smoothed Solution or None, gyro of the processed samples (K, 3), stream, path)``."""
+    from gnss_ins_ekf import frames
+    st = _stream(o, data, init_mode)
+    if not exact_stream and ns.shape[0]:
+        st.on_imu(next(_imu_samples(ns[:1], gyro[:1], acc[:1], q[:1], qc0[:1])))
+        st._try_start()                 # the filter from the initial state, datum and queued fixes
+        f = st.filter
+        if f is not None and st.init.mode != 'auto_level':
+            st.imu_q.clear()
+            n = ns.shape[0]
+            dt = np.empty(n)
+            dt[0] = st.dt_first
+            dt[1:] = np.diff(ns) / NS
+            t = (ns - st.base_ns) / NS
+            dth, dvl = frames.ros_imu_to_increments(gyro, acc, dt)
+            f.add_imu_arrays(t, dth, dvl)
+            st.n_imu = n
+            c = f.counts
+            if c['imu_processed'] == n and c['imu_rejected'] == 0:
+                fwd = st.finish()
+                sm = st.smoothed_solution() if o['smooth'] else None
+                return ns, fwd, sm, gyro, st, 'arrays'
+        st = _stream(o, data, init_mode)    # not applicable: the node's per-sample path
+    for s in _imu_samples(ns, gyro, acc, q, qc0):
+        st.on_imu(s)
+        st.pump()
+    st.imu_complete()
+    fwd = st.finish()
+    k_ns, rows = st.take_rows()
+    sm = st.smoothed_solution() if (o['smooth'] and fwd is not None) else None
+    from gnss_ins_ekf.ekf_node import R_GYRO
+    return k_ns, fwd, sm, rows[:, R_GYRO:R_GYRO + 3] if rows.size else np.zeros((0, 3)), st, 'stream'
+
+
+def to_trajectory(stamps, sol, gyro, st, name):
+    """The Odometry content the EKF node publishes (and the analyzer stores) for a Solution."""
+    from gnss_ins_ekf.ekf_node import solution_to_ros
+    from .nav_errors import Trajectory
+    ros = solution_to_ros(sol.lat, sol.lon, sol.h, sol.v_ned, sol.q_nb, sol.std, gyro, st.datum, st.rate_var)
+    return Trajectory(np.asarray(stamps, np.int64), ros['position'], ros['orientation'],
+                      ros['twist_linear'], name=name)
+
+
+# --- one chain -------------------------------------------------------------------------------------
+def run_chain(data, chain, cfg, facts, out, exact_stream=False):
+    """One chain in-process: the run directories and a record like the ROS path's."""
+    from . import experiment as X
+    from . import runs
+    from .analyzer_node import estimate_rate
+    from .nav_errors import Trajectory
+    t0 = time.monotonic()
+    started = X._utc()
+    keep, gyro, acc, gcounts = graft(data, chain.error_class, chain.grade_spec, chain.graft_seed,
+                                     cfg['correlation_time'], cfg['graft'].get('nominal_rate', 0.0))
+    params, _remaps = X.ekf_params(chain, cfg, facts, Path(out) / 'logs' / chain.name)
+    o = ekf_options(params)
+    ns = data.imu_ns[keep]
+    k_ns, fwd, sm, k_gyro, st, path = run_ekf(o, data, params['init'], ns, gyro, acc,
+                                              data.q_xyzw[keep], data.q_cov0[keep], exact_stream)
+    if fwd is None:
+        raise X.ChainFailure(chain, 'ekf', f'chain {chain.name}: ekf (batch): {st.fatal}')
+    ekf_counts = st.counts()
+    bag_ref = X.use_bag_reference(cfg, facts)
+    ref = None
+    if bag_ref and data.ref_ns is not None:
+        order = np.argsort(data.ref_ns, kind='stable')
+        v = data.ref_vals[order]
+        ref = Trajectory(data.ref_ns[order], v[:, 0:3], v[:, 3:7], v[:, 7:10], name='reference')
+    sols = {'forward': to_trajectory(k_ns, fwd, k_gyro, st, 'solution')}
+    if sm is not None:
+        sols['smoothed'] = to_trajectory(k_ns, sm, k_gyro, st, 'solution')
+    an = {}
+    runs_dir = Path(out) / 'runs'
+    for mode, tr in sols.items():
+        n = len(tr)
+        c = {'solution': {'topic': X.TOPIC_FWD if mode == 'forward' else X.TOPIC_SMOOTH, 'received': n,
+                          'processed': n, 'rejected': 0, 'rejected_by_reason': {}}}
+        if ref is not None:
+            c['reference'] = {'topic': X.TOPIC_REF, 'received': len(ref), 'processed': len(ref),
+                              'rejected': 0, 'rejected_by_reason': {}}
+        runs.write_run(runs_dir / runs.run_name(chain.grade, chain.error_class, mode), tr, ref, c,
+                       error_class=chain.error_class, grade=chain.grade, mode=mode,
+                       rate_hz=estimate_rate(tr.stamp_ns), datum_deg=data.datum_deg, seed=chain.seed,
+                       filter_grade=chain.filter_grade, source_bag=str(Path(data.bag).resolve()),
+                       extra={'complete': True, 'node': 'relacc_analyzer/batch', 'ekf_path': path})
+        an[mode] = dict(c['solution'], complete=True)
+    published = {X.TOPIC_FWD: len(sols['forward'])}
+    if 'smoothed' in sols:
+        published[X.TOPIC_SMOOTH] = len(sols['smoothed'])
+    counts = {'player': {'read': int(data.imu_ns.size + len(data.fixes)), X.TOPIC_IMU_IN: int(data.imu_ns.size),
+                         X.TOPIC_FIX: len(data.fixes)},
+              'graft': gcounts, 'ekf': {'counts': ekf_counts, 'published': published, 'path': path},
+              'analyzer': an}
+    dur = time.monotonic() - t0
+    return X.chain_record(chain, None, started, dur, counts, 'ok', {'ekf_path': path})
+
+
+_DATA = None
+
+
+def _worker(args):
+    chain, cfg, facts, out, exact = args
+    return run_chain(_DATA, chain, cfg, facts, out, exact)
+
+
+def run_chains(chains, cfg, facts, out, progress=True, jobs=None, exact_stream=False):
+    """Every chain; returns the records (chain order)."""
+    from . import experiment as X
+    global _DATA
+    t0 = time.monotonic()
+    data = read_bag(facts['bag'], cfg['player'])
+    if progress:
+        X.say(f'batch: bag read in {time.monotonic() - t0:.1f} s ({data.imu_ns.size} IMU, '
+              f'{len(data.fixes)} fixes, {0 if data.ref_ns is None else data.ref_ns.size} reference)')
+    jobs = jobs or cfg['jobs'] or os.cpu_count() or 1
+    records = [None] * len(chains)
+    total = len(chains)
+    todo = [(c, cfg, facts, str(out), exact_stream) for c in chains]
+    if jobs <= 1 or total <= 1:
+        for k, a in enumerate(todo):
+            records[k] = run_chain(data, *a)
+            if progress:
+                X.say(f'batch run {k + 1}/{total} {chains[k].name} done in {records[k]["duration_s"]:.1f} s')
+        return records
+    _DATA = data
+    try:
+        ctx = multiprocessing.get_context('fork')
+        with ctx.Pool(min(jobs, total)) as pool:
+            for k, rec in enumerate(pool.imap(_worker, todo)):
+                records[k] = rec
+                if progress:
+                    X.say(f'batch run {k + 1}/{total} {chains[k].name} done in {rec["duration_s"]:.1f} s')
+    finally:
+        _DATA = None
+    return records
