@@ -17,7 +17,6 @@ import json
 import math
 import pathlib
 import subprocess
-import sys
 import time
 
 import numpy as np
@@ -501,3 +500,12 @@ def test_help_is_clear(capsys):
     text = capsys.readouterr().out
     for word in ('--format', 'kfgins', 'psins', '--position', '--gnss', '--max-gap', '--lever-arm', '--rate'):
         assert word in text
+
+
+def test_chunked_increments_equal_one_call():
+    drive = trajectory.SyntheticDrive(7, 30.0)
+    t = np.arange(0, 6001) * 0.005
+    a = bb._increments(drive, t, chunk=777)
+    b = inverse.increments(drive, t)
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(x, y, rtol=1e-13, atol=1e-18)

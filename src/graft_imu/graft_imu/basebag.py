@@ -356,6 +356,21 @@ def _to_s(stamps_ns, base_ns):
     return (np.asarray(stamps_ns, dtype=np.int64) - int(base_ns)) / 1e9
 
 
+def _increments(traj, t, progress=None, chunk=120000):
+    """``inverse.increments`` over the grid ``t`` in chunks (each interval is integrated on its own,
+    so the result does not depend on the chunking), reporting progress."""
+    from gnss_ins_ekf import inverse
+    n = len(t) - 1
+    dth = np.empty((n, 3))
+    dv = np.empty((n, 3))
+    for i0 in range(0, n, chunk):
+        i1 = min(n, i0 + chunk)
+        dth[i0:i1], dv[i0:i1] = inverse.increments(traj, t[i0:i1 + 1])
+        if progress is not None:
+            progress(i1 / n)
+    return dth, dv
+
+
 def _reference_from_traj(traj, t):
     s = traj.state(t)
     return Reference(lat=s.lat, lon=s.lon, h=s.h, v_ned=s.v_ned, q_nb=s.q_nb, w_nb_b=s.w_nb_b), s
@@ -413,11 +428,11 @@ def _datum(given, ref, gnss):
 
 
 def synthetic(seed=1, duration=600.0, rate=200.0, gnss_rate=1.0, lever=None, sigma_h=None, sigma_v=None,
-              gps_week=DEFAULT_GPS_WEEK, datum=None, gnss_seed=None):
+              gps_week=DEFAULT_GPS_WEEK, datum=None, gnss_seed=None, progress=None):
     """Base data of a synthetic drive (``SyntheticDrive(seed, duration)``), starting at rest at second
     0 of ``gps_week``: IMU at ``rate`` on the grid k/rate (k = 1..), reference at every IMU stamp,
     GNSS simulated at ``gnss_rate`` (seeded by ``gnss_seed``, default derived from ``seed``)."""
-    from gnss_ins_ekf import inverse, trajectory
+    from gnss_ins_ekf import trajectory
 
     from . import gnss_sim
     lever = gnss_sim.DEFAULT_LEVER_ARM if lever is None else lever
@@ -432,7 +447,7 @@ def synthetic(seed=1, duration=600.0, rate=200.0, gnss_rate=1.0, lever=None, sig
     n = int((int(round(duration * NS))) // dt_ns)
     grid_ns = base + np.arange(n + 1, dtype=np.int64) * dt_ns
     t = _to_s(grid_ns, base)
-    dth, dv = inverse.increments(traj, t)
+    dth, dv = _increments(traj, t, progress)
     stamps = grid_ns[1:]
     ref, _ = _reference_from_traj(traj, t[1:])
     g_ns, fx = _simulated_gnss(stamps, ref, gdt_ns, lever, sigma_h, sigma_v,
@@ -467,13 +482,14 @@ def spline_reference(fixes, lever, **spline_kw):
 
 
 def trajectory_file(path, fmt='rtk', gnss='file', gnss_file=None, rate=200.0, gnss_rate=1.0, lever=None,
-                    sigma_h=None, sigma_v=None, gps_week=None, datum=None, seed=1, spline_kw=None, window=None):
+                    sigma_h=None, sigma_v=None, gps_week=None, datum=None, seed=1, spline_kw=None, window=None,
+                    progress=None):
     """Base data from a reference trajectory file (``rtk`` positions or ``truthnav`` PVA).
 
     GNSS: ``gnss='file'`` uses the fixes of ``gnss_file`` (default: the rtk file itself; real
     errors), ``gnss='simulated'`` simulates them from the reference (seeded by ``seed``).
     ``window = (start, end)`` [s from the first epoch] limits the bag (the spline uses every fix)."""
-    from gnss_ins_ekf import inverse, trajectory
+    from gnss_ins_ekf import trajectory
 
     from . import gnss_sim, importers
     lever = gnss_sim.DEFAULT_LEVER_ARM if lever is None else lever
@@ -510,7 +526,7 @@ def trajectory_file(path, fmt='rtk', gnss='file', gnss_file=None, rate=200.0, gn
     t1_ns = base + int(round(traj.t_end * NS))
     grid_ns = _grid_ns(*_window_ns(t0_ns, t1_ns, window), dt_ns)
     t = np.clip(_to_s(grid_ns, base), traj.t_start, traj.t_end)
-    dth, dv = inverse.increments(traj, t)
+    dth, dv = _increments(traj, t, progress)
     stamps = grid_ns[1:]
     ref, _ = _reference_from_traj(traj, t[1:])
     if gnss == 'file':
@@ -765,19 +781,19 @@ def build_parser():
     return ap
 
 
-def make(args):
-    """Run one parsed command line; returns ``(data, counts)``."""
+def make(args, progress=None):
+    """The base data of one parsed command line."""
     if args.source == 'synthetic':
         data = synthetic(seed=args.seed, duration=args.duration, rate=args.rate, gnss_rate=args.gnss_rate,
                          lever=args.lever_arm, sigma_h=args.sigma_h, sigma_v=args.sigma_v,
                          gps_week=DEFAULT_GPS_WEEK if args.gps_week is None else args.gps_week,
-                         datum=_datum_rad(args.datum))
+                         datum=_datum_rad(args.datum), progress=progress)
     elif args.source == 'trajectory':
         gnss = args.gnss or ('file' if args.format == 'rtk' or args.gnss_file else 'simulated')
         data = trajectory_file(args.file, fmt=args.format, gnss=gnss, gnss_file=args.gnss_file, rate=args.rate,
                                gnss_rate=args.gnss_rate, lever=args.lever_arm, sigma_h=args.sigma_h,
                                sigma_v=args.sigma_v, gps_week=args.gps_week, datum=_datum_rad(args.datum),
-                               seed=args.seed, window=(args.start, args.end))
+                               seed=args.seed, window=(args.start, args.end), progress=progress)
     else:
         data = imu_file(args.file, args.format, gnss_file=args.gnss, position=args.position, rate=args.rate,
                         gnss_rate=args.gnss_rate, lever=args.lever_arm, sigma_h=args.sigma_h, sigma_v=args.sigma_v,
@@ -805,7 +821,7 @@ def main(argv=None):
         if os.path.exists(out) and not args.overwrite:
             raise BaseBagError(f'{out}: exists already (use --overwrite to replace it)')
         say(f'building the {args.source} base data ...')
-        data = make(args)
+        data = make(args, progress=_progress_printer(not args.quiet, 'inverse mechanization'))
         for n in data.notes:
             say(n)
         t1 = time.monotonic()
