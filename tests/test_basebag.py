@@ -169,7 +169,7 @@ def test_synthetic_bag_physics(synth_bag):
     assert np.abs(p[0]).max() < 1e-6 and np.abs(vb[0]).max() < 1e-12
     # free INS of the bag's IMU (FLU rates x dt -> FRD increments) reproduces the bag's reference
     dth, dv = frames.ros_imu_to_increments(gyro, acc, dt)
-    q_nb = frames.ros_to_q_nb(q)
+    q_nb = frames.map_ros_to_q_nb(q, lat, lon, datum)   # orientation is w.r.t. the map axes
     v_ned = frames.body_flu_velocity_to_ned(vb, q_nb)
     hist = strapdown.run_free_ins(t, dth, dv, (lat[0], lon[0], h[0], v_ned[0], q_nb[0]))
     err = earth.geodetic_to_ned(hist.lat, hist.lon, hist.h, lat, lon, h)
@@ -177,10 +177,9 @@ def test_synthetic_bag_physics(synth_bag):
     assert np.abs(hist.v_ned - v_ned).max() < 1e-6
     # twist = body FLU velocity: rotating it by the pose orientation (scipy, x-y-z-w) gives the ENU
     # velocity of the differentiated pose; a land vehicle has no sideslip (|v_y| tiny vs speed)
-    # (the local-level ENU at the point: the step between neighbours in the local NED of the first)
+    # (orientation w.r.t. the map axes, so the rotated twist is the rate of the map position itself)
     v_enu = Rotation.from_quat(q).apply(vb)
-    step = frames.ned_to_enu(earth.geodetic_to_ned(lat[1:], lon[1:], h[1:], lat[:-1], lon[:-1], h[:-1]))
-    fd = step / np.diff(t)[:, None]
+    fd = np.diff(p, axis=0) / np.diff(t)[:, None]
     assert np.abs(fd - 0.5 * (v_enu[1:] + v_enu[:-1])).max() < 1e-4
     speed = np.linalg.norm(vb, axis=1)
     assert speed.max() > 5.0 and np.abs(vb[:, 1]).max() < 0.005 * speed.max()

@@ -25,8 +25,8 @@ Bag content (../shared/design/interfaces.md, docs/conventions.md)
   sigma used (simulated) or the file's sigmas, ``frame_id`` ``gnss_link``, status FIX, service GPS.
 - ``/reference/odometry`` nav_msgs/Odometry of the IMU point at every IMU stamp (when the source
   has a reference): ``frame_id`` ``map`` (ENU, origin = datum, exact via ECEF), ``child_frame_id`` =
-  the IMU frame, orientation FLU w.r.t. the *local-level* ENU at the point
-  (``frames.q_nb_to_ros``, the conventional GNSS/INS attitude), twist = body FLU velocity w.r.t. the
+  the IMU frame, orientation FLU w.r.t. the ENU axes of ``map`` (REP-105;
+  ``frames.q_nb_to_map_ros``, see docs/conventions.md), twist = body FLU velocity w.r.t. the
   earth and body FLU angular rate w.r.t. the local-level frame (omega_nb^b); covariances 0.
 - ``/datum`` one sensor_msgs/NavSatFix (latched QoS in the bag): the first reference epoch (or the
   first GNSS fix when there is no reference) unless ``--datum lat,lon,h`` is given.
@@ -301,7 +301,7 @@ def write_base_bag(path, data: BaseData, *, imu_frame='imu_link', gnss_frame='gn
                 r = data.ref
                 sl = slice(i0, i1)
                 pos = frames.geodetic_to_map(r.lat[sl], r.lon[sl], r.h[sl], data.datum)
-                q = frames.q_nb_to_ros(r.q_nb[sl])
+                q = frames.q_nb_to_map_ros(r.q_nb[sl], r.lat[sl], r.lon[sl], data.datum)
                 vb = frames.ned_velocity_to_body_flu(r.v_ned[sl], r.q_nb[sl])
                 wb = frames.frd_to_flu(r.w_nb_b[sl])
                 raw = e_odom.encode(st, px=pos[:, 0], py=pos[:, 1], pz=pos[:, 2], qx=q[:, 0], qy=q[:, 1],
