@@ -13,6 +13,7 @@
     output_topic: /imu/grafted
     input_qos: reliable        # reliable (RELIABLE + KEEP_ALL, replay) | sensor_data (BEST_EFFORT, live driver)
     output_qos: reliable       # reliable | sensor_data
+    sensor_depth: 100          # KEEP_LAST depth of a sensor_data topic (rides out 0.5 s stalls at 200 Hz)
     exit_on_eos: true          # false = keep running after the input's end of stream (live)
     min_subscribers: -1        # output subscriptions to wait for; -1 = 1 when input_qos reliable and exit_on_eos, else 0
     wait_timeout: 0.0          # [s] waiting for output subscribers; 0 = forever

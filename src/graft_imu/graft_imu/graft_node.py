@@ -81,6 +81,8 @@ parameters:
   output_topic      default /imu/grafted
   input_qos         reliable (RELIABLE + KEEP_ALL, replay; default) | sensor_data (BEST_EFFORT, live)
   output_qos        reliable (default) | sensor_data
+  sensor_depth      queue depth (KEEP_LAST) of a sensor_data topic (default 100: rides out scheduling
+                    stalls of 0.5 s at 200 Hz without loss; adds no latency when keeping up)
   exit_on_eos       true (default): exit 0 after the input's end of stream has been forwarded
                     and acknowledged; false: keep running (live)
   min_subscribers   output subscriptions to wait for before the first publish; -1 = auto
@@ -104,6 +106,7 @@ PARAMS: dict[str, tuple[Any, str]] = {
     'output_topic': ('/imu/grafted', 'output sensor_msgs/Imu topic'),
     'input_qos': ('reliable', 'reliable (RELIABLE + KEEP_ALL) or sensor_data (BEST_EFFORT)'),
     'output_qos': ('reliable', 'reliable (RELIABLE + KEEP_ALL) or sensor_data (BEST_EFFORT)'),
+    'sensor_depth': (100, 'KEEP_LAST depth of a sensor_data (BEST_EFFORT) topic'),
     'exit_on_eos': (True, 'exit after forwarding the end of stream'),
     'min_subscribers': (-1, 'output subscriptions to wait for (-1 = auto)'),
     'wait_timeout': (0.0, 'seconds to wait for output subscribers (0 = forever)'),
@@ -241,6 +244,9 @@ def check_params(p: dict) -> dict:
     for name in ('input_topic', 'output_topic'):
         if not isinstance(p[name], str) or not p[name].strip():
             raise ConfigError(f'parameter {name}: expected a topic name, got {p[name]!r}')
+    depth = p['sensor_depth']
+    if isinstance(depth, bool) or not isinstance(depth, int) or not 1 <= depth <= 100_000:
+        raise ConfigError(f'parameter sensor_depth: expected an integer 1..100000, got {depth!r}')
     ms = p['min_subscribers']
     if isinstance(ms, bool) or not isinstance(ms, int) or ms < -1:
         raise ConfigError(f'parameter min_subscribers: expected an integer >= 0 or -1 (auto), got {ms!r}')
@@ -450,11 +456,11 @@ def _run(args) -> int:
             raise rosio.NodeError(str(err), code=2) from None
         core = make_core(p)
         g = core.grafter
-        in_qos = rosio.data_qos(p['input_qos'] == 'sensor_data')
-        out_qos = rosio.data_qos(p['output_qos'] == 'sensor_data')
+        in_qos, out_qos = (_qos(p[k], p['sensor_depth']) for k in ('input_qos', 'output_qos'))
         tracker = rosio.EosTracker(node, on_complete=lambda _n: done.__setitem__('input', True))
         out = rosio.StreamPublisher(node, Imu, p['output_topic'], out_qos, p['min_subs'])
         out._eos_pub()                          # early, so eos subscriptions match early
+        state['out_name'] = out.topic
 
         publish = _lossless_publish(out, log)
 
@@ -533,13 +539,38 @@ def _run(args) -> int:
         finally:
             ex.shutdown()
     finally:
+        import rclpy
+
+        def say(text):      # after Ctrl-C the context is gone: the logger's rosout would complain
+            if rclpy.ok():
+                log.info(text)
+            else:
+                print(f'graft_node: {text}', file=sys.stderr, flush=True)
         if core is not None and p.get('audit_file'):
-            n = write_audit(p['audit_file'], core, {'input_topic': p['input_topic'],
-                                                   'output_topic': p['output_topic']})
-            log.info(f'audit: {n} samples -> {p["audit_file"]}')
+            try:
+                n = write_audit(p['audit_file'], core, {
+                    'input_topic': state['in_name'] or p['input_topic'],
+                    'output_topic': state.get('out_name') or p['output_topic']})
+                say(f'audit: {n} samples -> {p["audit_file"]}')
+            except OSError as err:
+                text = f'{p["audit_file"]}: cannot write the audit file: {err.strerror or err}'
+                if sys.exc_info()[0] is None:
+                    raise rosio.NodeError(text) from None
+                print(f'graft_node: error: {text}', file=sys.stderr, flush=True)
         if core is not None and core.counts['received'] and not (p.get('exit_on_eos') and done.get('input')):
-            log.info(f'summary: {core.counts_line(state.get("in_name") or p.get("input_topic"))}')
+            say(f'summary: {core.counts_line(state.get("in_name") or p.get("input_topic"))}')
         node.destroy_node()
+
+
+def _qos(choice, depth):
+    """``reliable`` -> rosio.DATA_QOS; ``sensor_data`` -> rosio.SENSOR_QOS with KEEP_LAST ``depth``."""
+    from gnss_ins_ekf import rosio
+    if choice == 'reliable':
+        return rosio.DATA_QOS
+    import copy
+    q = copy.copy(rosio.SENSOR_QOS)
+    q.depth = depth
+    return q
 
 
 def _wait_output(ex, out, p, log, pending) -> None:
