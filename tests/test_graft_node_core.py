@@ -236,7 +236,9 @@ def test_covariance_not_provided_is_kept_and_unknown_is_filled():
 
 # --- audit -----------------------------------------------------------------------------------------
 
-def test_audit_file_reconstructs_the_grafted_values(tmp_path):
+@pytest.mark.parametrize('chunk', [8192, 7])
+def test_audit_file_reconstructs_the_grafted_values(tmp_path, monkeypatch, chunk):
+    monkeypatch.setattr(gn._AuditBuffer, 'CHUNK', chunk)      # 7: many chunk boundaries
     raws, st, gyro, acc = imu_raws(2000, 200.0, seed=9, jitter_ns=300_000, **BAD)
     core = gn.GraftCore(Grafter(MEMS, 'all', 21, nominal_rate_hz=200.0), audit=True)
     outs = [core.process(r) for r in raws]
@@ -325,3 +327,12 @@ def test_default_parameter_file_matches_the_node():
     assert params == {k: v[0] for k, v in gn.PARAMS.items()}
     for k, v in params.items():
         assert type(v) is type(gn.PARAMS[k][0]), k
+
+
+def test_core_imports_without_ros():
+    import subprocess
+    code = ('import sys, graft_imu.graft_node as g; '
+            'assert "rclpy" not in sys.modules, "rclpy imported"; print(len(g.PARAMS))')
+    r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert int(r.stdout) == len(gn.PARAMS)

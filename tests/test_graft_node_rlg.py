@@ -1,5 +1,5 @@
-"""Real data: the static navigation-grade RLG log (../shared/data/psins-lasergyro) as a base bag,
-grafted with ``mems`` ``gwn`` by the graft node's processing core (the code of its callback, fed
+"""Real data: the static navigation-grade RLG log (../shared/data/psins-lasergyro) as a base bag
+(made by ``relacc-basebag imu --format psins``, as users do), grafted with ``mems`` ``gwn`` by the graft node's processing core (the code of its callback, fed
 with the raw CDR messages of the bag; the DDS path is bit-identical to it, see
 test_graft_node_dds.py).  Truth: the ADEV at 1 s of the grafted gyro equals the root-sum-square
 of the base's ADEV and the injected ARW of Table III (3 deg/sqrt(h) -> sigma(1 s) = N / sqrt(1 s)),
@@ -7,16 +7,15 @@ within 5 %, on every axis (allantools for both ADEVs).
 """
 import math
 import pathlib
-import sys
+import subprocess
 
 import allantools
 import numpy as np
 
-sys.path.insert(0, str(pathlib.Path(__file__).parent / 'helpers'))
+from graft_imu import graft_node as gn
+from graft_imu.bagio import BagReader
 
-from graft_bags import rlg_bag  # noqa: E402
-from graft_imu import graft_node as gn  # noqa: E402
-from graft_imu.bagio import BagReader  # noqa: E402
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 ARW_MEMS = 3.0 * math.pi / 180.0 / 60.0      # Table III, 3 deg/sqrt(h) in rad/sqrt(s)
 
@@ -29,18 +28,22 @@ def _adev1(x, rate):
 
 def test_rlg_bag_grafted_with_mems_gwn_adds_the_arw(tmp_path, shared_data):
     imu = shared_data / 'psins-lasergyro' / 'lasergyro.imu'
-    stamps, gyro, _acc = rlg_bag(tmp_path / 'rlg', imu)
-    assert len(stamps) == 184_718
+    bag = tmp_path / 'rlg'
+    subprocess.run([str(ROOT / 'scripts' / 'ws-env'), 'relacc-basebag', 'imu', str(imu), '--format', 'psins',
+                    '-o', str(bag), '-q'], check=True, timeout=300)
+    with BagReader(bag) as r:
+        raws = [raw for _topic, _mt, _t, raw in r.messages(['/imu/reference'])]
+    assert len(raws) == 184_718
+    base_msgs = gn.decode_imu_arrays(raws)
+    gyro = base_msgs['angular_velocity']
+    assert abs(np.median(np.diff(base_msgs['stamp_ns'])) - 10_000_000) <= 1     # 100 Hz
     p = gn.check_params({'error_class': 'gwn', 'grade': 'mems', 'seed': 2020, 'nominal_rate': 100.0})
     core = gn.make_core(p)
-    out = []
-    with BagReader(tmp_path / 'rlg') as r:
-        for _topic, _mt, _t, raw in r.messages(['/imu/reference']):
-            out.append(core.process(raw))
-    assert core.counts['processed'] == len(stamps) and core.counts['rejected'] == 0
+    out = [core.process(raw) for raw in raws]
+    assert core.counts['processed'] == len(raws) and core.counts['rejected'] == 0
     d = gn.decode_imu_arrays(out)
-    assert np.array_equal(d['stamp_ns'], stamps)
-    assert np.array_equal(d['linear_acceleration'], _acc)        # gwn: accel untouched
+    assert np.array_equal(d['stamp_ns'], base_msgs['stamp_ns'])
+    assert np.array_equal(d['linear_acceleration'], base_msgs['linear_acceleration'])   # gwn: accel untouched
     for j in range(3):
         base = _adev1(gyro[:, j], 100.0)
         grafted = _adev1(d['angular_velocity'][:, j], 100.0)

@@ -5,7 +5,6 @@
   ``nan_at``/``inf_at`` (value NaN/Inf), ``dup_at`` (stamp = previous stamp), ``back_at`` (stamp
   1 ms before the previous one).  Returns ``(raws, stamps_ns, gyro, accel)``, the exact truth.
 - ``write_imu_bag(path, raws, stamps_ns, log_ns=None, topic=...)``: an IMU-only MCAP bag.
-- ``rlg_bag(path, imu_file)``: the static PSINS RLG log as a base bag (100 Hz, FLU mean rates).
 """
 import struct
 
@@ -62,28 +61,3 @@ def write_imu_bag(path, raws, stamps_ns, log_ns=None, topic='/imu/reference'):
         for t, raw in zip(log_ns, raws):
             w.write(topic, int(t), raw)
     return path
-
-
-def rlg_bag(path, imu_file, topic='/imu/reference'):
-    """The PSINS RLG log as a bag of sensor_msgs/Imu (FLU mean rates, stamped at interval ends).
-
-    Returns ``(stamps_ns, gyro_flu, accel_flu)`` as written (the truth of the bag's values).
-    """
-    from gnss_ins_ekf import frames
-    from graft_imu.importers import read_psins_imu
-    d = read_psins_imu(imu_file)
-    gyro, acc = frames.increments_to_ros_imu(d.dtheta, d.dvel, d.dt)
-    stamps = BASE_NS + np.round(d.t * 1e9).astype(np.int64)
-    ts = jazzy_typestore()
-    raw0, (o_st, o_av, o_la) = imu_template(ts, 'imu_link')
-    pack_st = struct.Struct('<iI').pack_into
-    pack3 = struct.Struct('<ddd').pack_into
-    with BagWriter(path) as w:
-        w.add_topic(topic, IMU)
-        for i in range(len(stamps)):
-            buf = bytearray(raw0)
-            pack_st(buf, o_st, *divmod(int(stamps[i]), 1_000_000_000))
-            pack3(buf, o_av, *gyro[i])
-            pack3(buf, o_la, *acc[i])
-            w.write(topic, int(stamps[i]), bytes(buf))
-    return stamps, gyro, acc

@@ -272,6 +272,37 @@ def check_params(p: dict) -> dict:
 # processing core
 
 
+class _AuditBuffer:
+    """Audit rows in preallocated numpy chunks (no per-sample Python objects kept: long live runs
+    stay free of garbage-collector pauses).  About 160 bytes per sample."""
+    CHUNK = 8192
+
+    def __init__(self):
+        self._full: list[tuple] = []
+        self._new()
+
+    def _new(self):
+        n = self.CHUNK
+        self._st = np.empty(n, dtype=np.int64)
+        self._dt = np.empty(n)
+        self._comp = np.empty((n, 6, 3))
+        self._k = 0
+
+    def add(self, stamp_ns, dt, comp):
+        k = self._k
+        self._st[k] = stamp_ns
+        self._dt[k] = dt
+        self._comp[k] = comp
+        self._k = k + 1
+        if self._k == self.CHUNK:
+            self._full.append((self._st, self._dt, self._comp))
+            self._new()
+
+    def arrays(self):
+        parts = self._full + [(self._st[:self._k], self._dt[:self._k], self._comp[:self._k])]
+        return tuple(np.concatenate([p[i] for p in parts]) for i in range(3))
+
+
 class GraftCore:
     """Graft serialized sensor_msgs/Imu messages one at a time (the node's callback, without ROS).
 
@@ -298,9 +329,7 @@ class GraftCore:
         self.last_rejection_reason = None
         self.last_stamp_ns = None
         self.audit = audit
-        self._a_stamp: list[int] = []
-        self._a_dt: list[float] = []
-        self._a_comp: list[np.ndarray] = []
+        self._acc = _AuditBuffer() if audit else None
         self._r_stamp: list[int] = []
         self._r_reason: list[str] = []
 
@@ -378,9 +407,7 @@ class GraftCore:
         c['processed'] += 1
         self.last_stamp_ns = stamp_ns
         if self.audit:
-            self._a_stamp.append(stamp_ns)
-            self._a_dt.append(dt)
-            self._a_comp.append(gr.last_components)
+            self._acc.add(stamp_ns, dt, gr.last_components)
         return bytes(out)
 
     def counts_line(self, topic='input'):
@@ -391,11 +418,11 @@ class GraftCore:
 
     def audit_arrays(self) -> dict:
         """Arrays of the audit file (see ``write_audit``)."""
-        n = len(self._a_stamp)
+        stamp, dt, comp = (self._acc or _AuditBuffer()).arrays()
         return {
-            'stamp_ns': np.array(self._a_stamp, dtype=np.int64),
-            'dt': np.array(self._a_dt, dtype=np.float64),
-            'components': (np.stack(self._a_comp) if n else np.zeros((0, 6, 3))),
+            'stamp_ns': stamp,
+            'dt': dt,
+            'components': comp,
             'rejected_stamp_ns': np.array(self._r_stamp, dtype=np.int64),
             'rejected_reason': np.array(self._r_reason, dtype='U32'),
         }
