@@ -11,6 +11,8 @@ is complete (received == announced count).  Writes to DIR:
 - ``<n>.t.npy``: arrival times (time.monotonic_ns) of the messages of topic n.
 
 Exit status 0 when complete, 3 on timeout (summary still written, with what was pending).
+``--pause-after N --pause S`` blocks the callback for S seconds after the N-th message of a topic
+(a consumer that falls behind: the publisher's KEEP_ALL history fills and it must be throttled).
 """
 import argparse
 import hashlib
@@ -30,6 +32,9 @@ def main(argv=None):
     ap.add_argument('--out', required=True)
     ap.add_argument('--timeout', type=float, default=300.0)
     ap.add_argument('--no-datum', action='store_true')
+    ap.add_argument('--pause-after', type=int, default=0,
+                    help='stop taking messages for --pause seconds after this many (a slow consumer)')
+    ap.add_argument('--pause', type=float, default=0.0)
     ap.add_argument('topics', nargs='+', help='TOPIC:pkg/msg/Type')
     a = ap.parse_args(argv)
     out = pathlib.Path(a.out)
@@ -49,6 +54,8 @@ def main(argv=None):
             buf.append(msg)
             tbuf.append(clock())
             tracker.received(name)
+            if a.pause_after and len(buf) == a.pause_after:
+                time.sleep(a.pause)
         sub = node.create_subscription(rosio.message_class(msgtype), topic, cb, rosio.DATA_QOS, raw=True)
         name = tracker.track(sub)
         data[name], times[name] = buf, tbuf

@@ -7,14 +7,15 @@ seeded generator.  Returns ``{topic: [(log_time_ns, sha256_digest), ...]}`` of t
 as written, which is the truth the subscriber's digests are compared with.
 
 IMU messages are made by patching a typestore-serialized template (fast: ~1 us per message);
-the bagio tests check that the patched bytes decode to the intended values.
+tests/test_player_synth.py checks that the patched bytes decode to the intended values.  All
+payloads are in the 4-byte padded wire form (bagio.pad_cdr) that Fast DDS delivers.
 """
 import hashlib
 import struct
 
 import numpy as np
 
-from graft_imu.bagio import IMU, NAVSATFIX, BagWriter, make_message
+from graft_imu.bagio import IMU, NAVSATFIX, BagWriter, make_message, pad_cdr
 
 BASE_NS = 1_700_000_000_000_000_000
 
@@ -29,7 +30,7 @@ def imu_template(typestore, frame_id='imu_link'):
         'linear_acceleration': dict(zip('xyz', marks[3:])),
     })
     msg.orientation_covariance[0] = -1.0
-    raw = bytes(typestore.serialize_cdr(msg, IMU))
+    raw = pad_cdr(typestore.serialize_cdr(msg, IMU))
     stamp = raw.find(struct.pack('<iI', 0x11223344, 0x55667788))
     av = raw.find(struct.pack('<ddd', *marks[:3]))
     la = raw.find(struct.pack('<ddd', *marks[3:]))
@@ -56,7 +57,7 @@ def imu_messages(typestore, n, imu_hz=200.0, seed=7, t0_ns=BASE_NS, frame_id='im
 
 
 def fix_message(typestore, t_ns, k, lat0=30.5, lon0=114.3, h0=20.0):
-    return bytes(typestore.serialize_cdr(make_message(typestore, NAVSATFIX, {
+    return pad_cdr(typestore.serialize_cdr(make_message(typestore, NAVSATFIX, {
         'header': {'stamp': t_ns, 'frame_id': 'gnss'},
         'status': {'status': 0, 'service': 1},
         'latitude': lat0 + 1e-6 * k, 'longitude': lon0 + 2e-6 * k, 'altitude': h0 + 0.01 * k,

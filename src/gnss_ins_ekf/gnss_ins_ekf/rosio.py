@@ -27,6 +27,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import rclpy
 from rclpy.duration import Duration
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
 from rclpy.qos import (
     DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data,
 )
@@ -52,6 +53,7 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 EOS_SUFFIX = '/eos'
 DATUM_TOPIC = '/datum'
+_RCLError = _rclpy_impl.RCLError
 
 
 class NodeError(Exception):
@@ -123,6 +125,9 @@ class StreamPublisher:
     """A data publisher that counts what it sends and ends its stream with ``T/eos``.
 
     ``publish`` accepts a message or its raw serialized ``bytes`` (published without decoding).
+    It never drops: a write that times out on a full KEEP_ALL history is retried (``blocked``
+    counts those).  Use it for every data topic; a plain ``publisher.publish`` raises RCLError
+    ("cannot publish data") when a subscriber is >100 ms behind, e.g. on a loaded machine.
     ``finish`` publishes the count on ``T/eos`` and waits until every subscriber acknowledged.
     """
 
@@ -132,12 +137,42 @@ class StreamPublisher:
         self.topic = self.pub.topic_name          # resolved (remapped) name
         self.min_subscribers = int(min_subscribers)
         self.count = 0
+        self.blocked = 0          # writes that timed out (history full) and were retried
         self._eos = None
         self.finished = False
 
     def publish(self, msg) -> None:
-        self.pub.publish(msg)
+        try:
+            self.pub.publish(msg)
+        except _RCLError as err:
+            self._retry(msg, err)
         self.count += 1
+
+    def _retry(self, msg, err) -> None:
+        """Publishing timed out because the KEEP_ALL history is full of unacknowledged samples.
+
+        Fast DDS gives up a blocked write after its max_blocking_time (100 ms) and rmw reports
+        "cannot publish data"; the sample was not written, so writing it again is lossless and
+        does not duplicate.  Keeps trying while the context is valid (a slow or CPU-starved
+        subscriber throttles the publisher, as KEEP_ALL intends); logs every 10 s while blocked.
+        """
+        t0 = time.monotonic()
+        next_log = t0 + 10.0
+        while True:
+            if 'cannot publish data' not in str(err) or not self.node.context.ok():
+                raise err
+            self.blocked += 1
+            now = time.monotonic()
+            if now >= next_log:
+                self.node.get_logger().warning(
+                    f'{self.topic}: publishing blocked for {now - t0:.0f} s: subscribers do not '
+                    f'acknowledge ({self.subscription_count()} matched)')
+                next_log = now + 10.0
+            try:
+                self.pub.publish(msg)
+                return
+            except _RCLError as e:
+                err = e
 
     def subscription_count(self) -> int:
         return self.pub.get_subscription_count()

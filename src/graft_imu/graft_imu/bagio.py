@@ -15,6 +15,8 @@ Reading
 
 ``reader.messages(topics, start_ns, stop_ns)`` yields ``(topic, msgtype, log_time_ns, raw_cdr)``
 in log-time order (ties keep storage order).  ``raw_cdr`` is ``bytes`` and can be published as-is.
+(Fast DDS pads every payload to a multiple of 4 bytes; ``pad_cdr`` gives that wire form.  The
+writer's serialized messages and converted ROS 1 messages are stored in it.)
 ``reader.decode(msgtype, raw)`` deserializes on demand (rosbags typestore, ROS 2 Jazzy types plus
 any custom types embedded in the bag).
 
@@ -46,7 +48,8 @@ import numpy as np
 
 __all__ = [
     'BagError', 'TopicInfo', 'Truncation', 'TopicStats', 'BagReader', 'BagWriter', 'open_bag',
-    'jazzy_typestore', 'make_message', 'stamp_reader', 'bag_stats', 'IMU', 'NAVSATFIX', 'ODOMETRY',
+    'jazzy_typestore', 'make_message', 'pad_cdr', 'stamp_reader', 'bag_stats', 'IMU', 'NAVSATFIX',
+    'ODOMETRY',
 ]
 
 IMU = 'sensor_msgs/msg/Imu'
@@ -99,6 +102,18 @@ def stamp_reader(typestore, msgtype: str):
         sec, nsec = (le if raw[1] & 1 else be)(raw, 4)
         return sec * 1_000_000_000 + nsec
     return read
+
+
+def pad_cdr(raw) -> bytes:
+    """CDR bytes padded with zeros to a multiple of 4 bytes.
+
+    Fast DDS delivers every serialized payload padded that way (RTPS alignment), so this is the
+    form a ROS 2 subscriber receives and a ROS 2 recorder stores; bagio writes serialized
+    messages and converted ROS 1 messages in this form so a replay is byte-identical.
+    """
+    raw = bytes(raw)
+    extra = -len(raw) % 4
+    return raw + b'\0' * extra if extra else raw
 
 
 def _base_default(typ: str):
@@ -684,7 +699,7 @@ class BagReader:
         idx = 0
         try:
             for conn, t, raw in self._reader.messages(connections=conns, start=start_ns, stop=stop_ns):
-                yield conn.topic, conn.msgtype, t, bytes(ros1_to_cdr(raw, conn.msgtype))
+                yield conn.topic, conn.msgtype, t, pad_cdr(ros1_to_cdr(raw, conn.msgtype))
                 idx += 1
         except BagError:
             raise
@@ -902,7 +917,7 @@ class BagWriter:
         if isinstance(msg, dict):
             msg = make_message(self.typestore, msgtype, msg)
         try:
-            return bytes(self.typestore.serialize_cdr(msg, msgtype))
+            return pad_cdr(self.typestore.serialize_cdr(msg, msgtype))
         except Exception as err:
             raise BagError(f'{self.path}: cannot serialize {msgtype}: {_one_line(err)}') from None
 

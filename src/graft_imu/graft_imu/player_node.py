@@ -434,7 +434,8 @@ def _run(node, log, rosio, reader: BagReader, p: dict) -> int:
     out = ', '.join(f'{sp.topic} {sp.count}' for sp in streams.values())
     log.info(f'done: read {plan.total}, published {out}; {counts.summary("read", "published")}; '
              f'{sent / t_pub if t_pub > 0 else 0:.0f} msg/s over {t_pub:.2f} s '
-             f'({t_all:.2f} s incl. acknowledgements)')
+             f'({t_all:.2f} s incl. acknowledgements); '
+             f'writes retried on a full history: {sum(sp.blocked for sp in streams.values())}')
     if plan.truncation:
         log.warning(plan.truncation)
     if sent != plan.total:

@@ -1,0 +1,268 @@
+"""player_node over real DDS: a separate raw subscriber process must receive every message, in
+order, byte-identical to what was written into the bag (sha256 per message), at rate:=0 (MCAP and
+sqlite3) and paced; the real ROS 1 bag; a truncated MCAP; the player's eos counts must match.
+Bad-input cases fail before publishing with one clear line and no traceback."""
+import hashlib
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / 'tests' / 'helpers'))
+import synth_bag  # noqa: E402
+
+SUB = [str(ROOT / 'scripts' / 'ws-env'), 'python', str(ROOT / 'tests' / 'helpers' / 'raw_subscriber.py')]
+IMU_T = '/imu/reference:sensor_msgs/msg/Imu'
+FIX_T = '/gnss/fix:sensor_msgs/msg/NavSatFix'
+ODO_T = '/reference/odometry:nav_msgs/msg/Odometry'
+TIMEOUT = 150
+
+
+@pytest.fixture(scope='module')
+def big_bags(tmp_path_factory):
+    """200,000 Imu + 1,000 NavSatFix, in MCAP and sqlite3 (same content, same truth)."""
+    d = tmp_path_factory.mktemp('big')
+    truth = synth_bag.make_imu_gnss_bag(d / 'mcap', 'mcap')
+    truth2 = synth_bag.make_imu_gnss_bag(d / 'sqlite3', 'sqlite3')
+    assert truth == truth2
+    assert len(truth['/imu/reference']) == 200_000 and len(truth['/gnss/fix']) == 1000
+    return d, truth
+
+
+def start_player(ros2run, env, *params, remap=()):
+    cmd = list(ros2run) + ['graft_imu', 'player_node', '--ros-args']
+    for p in params:
+        cmd += ['-p', p]
+    for r in remap:
+        cmd += ['-r', r]
+    return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def start_sub(env, out, *topics, timeout=TIMEOUT - 10, extra=()):
+    return subprocess.Popen(SUB + ['--out', str(out), '--timeout', str(timeout), *extra] + list(topics), env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def finish(proc, timeout=TIMEOUT):
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+        pytest.fail(f'process timed out: {proc.args}\n{err[-3000:]}')
+    return proc.returncode, out, err
+
+
+def read_sub(out):
+    summary = json.loads((out / 'summary.json').read_text())
+    digests, times = {}, {}
+    for name, s in summary['topics'].items():
+        raw = (out / f'{s["index"]}.sha').read_bytes()
+        digests[name] = [raw[i:i + 32] for i in range(0, len(raw), 32)]
+        times[name] = np.load(out / f'{s["index"]}.t.npy')
+    return summary, digests, times
+
+
+def run_pair(ros2run, env, out, params, topics, sub_first=True, remap=()):
+    if sub_first:
+        sub = start_sub(env, out, *topics)
+        time.sleep(0.5)
+        player = start_player(ros2run, env, *params, remap=remap)
+    else:
+        player = start_player(ros2run, env, *params, remap=remap)
+        time.sleep(1.5)
+        sub = start_sub(env, out, *topics)
+    prc, _pout, perr = finish(player)
+    if prc != 0:
+        sub.kill()   # it would wait for its timeout
+    src, _sout, serr = finish(sub)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / 'player.log').write_text(perr)
+    (out / 'subscriber.log').write_text(serr)
+    assert prc == 0, f'player rc {prc} (logs in {out}): {perr[-2000:]}'
+    assert src == 0, f'subscriber rc {src} (logs in {out}): {serr[-2000:]}'
+    assert 'Traceback' not in perr
+    return perr, *read_sub(out)
+
+
+def check_exact(summary, digests, truth):
+    for topic, items in truth.items():
+        want = [d for _t, d in items]
+        got = digests[topic]
+        assert summary['topics'][topic]['count'] == len(want)
+        assert summary['topics'][topic]['announced'] == len(want)      # the player's eos count
+        if got != want:
+            k = next(i for i, (a, b) in enumerate(zip(got, want)) if a != b) if len(got) == len(want) else -1
+            pytest.fail(f'{topic}: {len(got)} received vs {len(want)} in the bag, first mismatch at {k}')
+
+
+@pytest.mark.parametrize('storage,sub_first', [('mcap', True), ('sqlite3', False)])
+def test_rate0_lossless_in_order_byte_identical(big_bags, ros2run, ros_env, tmp_path, storage, sub_first):
+    d, truth = big_bags
+    perr, summary, digests, _ = run_pair(ros2run, ros_env, tmp_path / 'sub', [f'bag:={d / storage}'],
+                                         [IMU_T, FIX_T, ODO_T], sub_first)
+    check_exact(summary, digests, truth)
+    # the bag has no reference: its eos says 0 and nobody waited for it
+    assert summary['topics']['/reference/odometry'] == dict(summary['topics']['/reference/odometry'],
+                                                             count=0, announced=0)
+    # datum = first valid fix (k = 1 of synth_bag.fix_message), frame map
+    assert summary['datum']['lat'] == pytest.approx(30.5 + 1e-6, abs=1e-12)
+    assert summary['datum']['lon'] == pytest.approx(114.3 + 2e-6, abs=1e-12)
+    assert summary['datum']['frame_id'] == 'map'
+    assert 'published /imu/reference 200000, /gnss/fix 1000, /reference/odometry 0' in perr
+    assert 'read 201000' in perr
+
+
+def test_paced_window(big_bags, ros2run, ros_env, tmp_path):
+    """start:=100 end:=300 rate:=40 -> 40,000 Imu + 200 fixes over >= 5 s, never ahead of schedule."""
+    d, truth = big_bags
+    rate = 40.0
+    t0 = synth_bag.BASE_NS + 5_000_000                     # first message of the bag
+    lo, hi = t0 + 100 * 10**9, t0 + 300 * 10**9
+    window = {k: [(t, h) for t, h in v if lo <= t <= hi] for k, v in truth.items()}
+    assert len(window['/imu/reference']) == 40_001 and len(window['/gnss/fix']) == 200
+    perr, summary, digests, times = run_pair(
+        ros2run, ros_env, tmp_path / 'sub',
+        [f'bag:={d / "mcap"}', f'rate:={rate}', 'start:=100.0', 'end:=300.0'], [IMU_T, FIX_T])
+    check_exact(summary, digests, window)
+    # pacing: arrival i is never earlier than its scheduled offset (bag time / rate), within 0.3 s
+    ti = times['/imu/reference']
+    bag_off = (np.array([t for t, _ in window['/imu/reference']]) - lo) * 1e-9 / rate
+    arr_off = (ti - ti[0]) * 1e-9
+    assert np.all(arr_off >= bag_off - 0.3), float(np.min(arr_off - bag_off))
+    assert arr_off[-1] >= 200 / rate - 0.3
+    assert '40.0 x real time' in perr
+
+
+def test_ros1_bag_replayed_to_contract_topics(shared_data, ros2run, ros_env, tmp_path):
+    from graft_imu.bagio import BagReader
+    bag = shared_data / 'robot-localization-bag' / 'test1.bag'
+    truth = {'/imu/reference': [], '/gnss/fix': []}
+    with BagReader(bag) as r:
+        for topic, _mt, t, raw in r.messages(['/imu/data', '/fix']):
+            truth['/imu/reference' if topic == '/imu/data' else '/gnss/fix'].append(
+                (t, hashlib.sha256(raw).digest()))
+    assert len(truth['/imu/reference']) == 11865 and len(truth['/gnss/fix']) == 989
+    perr, summary, digests, _ = run_pair(ros2run, ros_env, tmp_path / 'sub', [f'bag:={bag}'],
+                                         [IMU_T, FIX_T], sub_first=False)
+    check_exact(summary, digests, truth)
+    assert 'not replayed: /husky_velocity_controller/odom' in perr
+    assert summary['datum']['lat'] == pytest.approx(42.375812, abs=1e-6)
+
+
+def test_remapped_outputs_and_stalled_subscriber(tmp_path, ros2run, ros_env):
+    """Outputs remapped (eos follows the remapped name); the subscriber stops taking messages for
+    1.5 s after 1000: the player's KEEP_ALL history fills, its writes time out (Fast DDS 100 ms) and
+    are retried -- still every message exactly once, in order."""
+    bag = tmp_path / 'b'
+    truth = synth_bag.make_imu_gnss_bag(bag, n_imu=30_000, gnss_every=100)
+    sub = start_sub(ros_env, tmp_path / 'sub', '/x/imu:sensor_msgs/msg/Imu', '/x/fix:sensor_msgs/msg/NavSatFix',
+                    extra=['--pause-after', '1000', '--pause', '1.5'])
+    time.sleep(0.5)
+    player = start_player(ros2run, ros_env, f'bag:={bag}', remap=['/imu/reference:=/x/imu', '/gnss/fix:=/x/fix'])
+    prc, _o, perr = finish(player)
+    if prc != 0:
+        sub.kill()
+    src, _o, serr = finish(sub)
+    assert prc == 0 and src == 0, perr[-2000:] + serr[-2000:]
+    summary, digests, _ = read_sub(tmp_path / 'sub')
+    check_exact(summary, digests, {'/x/imu': truth['/imu/reference'], '/x/fix': truth['/gnss/fix']})
+    assert '-> /x/imu' in perr
+    retried = int(perr.split('writes retried on a full history: ')[1].split()[0])
+    assert retried > 0, 'the stalled subscriber should have made the player retry'
+
+
+def test_truncated_mcap_replays_readable_part(tmp_path, ros2run, ros_env):
+    bag = tmp_path / 'b'
+    truth = synth_bag.make_imu_gnss_bag(bag, n_imu=20_000, gnss_every=200)
+    f = next(bag.glob('*.mcap'))
+    os.truncate(f, int(f.stat().st_size * 0.6))
+    perr, summary, digests, _ = run_pair(ros2run, ros_env, tmp_path / 'sub', [f'bag:={bag}'], [IMU_T, FIX_T])
+    n_imu = summary['topics']['/imu/reference']['count']
+    n_fix = summary['topics']['/gnss/fix']['count']
+    assert 0.55 * 20_000 < n_imu < 0.65 * 20_000
+    check_exact(summary, digests, {'/imu/reference': truth['/imu/reference'][:n_imu],
+                                   '/gnss/fix': truth['/gnss/fix'][:n_fix]})
+    lost = 20_100 - n_imu - n_fix
+    assert f'{lost} of 20100 messages lost' in perr and 'truncated MCAP' in perr and str(f) in perr
+
+
+# ------------------------------------------------------------------------------ bad input
+
+
+def fail_fast(ros2run, env, *params):
+    """The player must fail by itself (no subscriber), before announcing/publishing anything."""
+    p = start_player(ros2run, env, *params)
+    rc, _out, err = finish(p, timeout=60)
+    assert rc != 0 and 'Traceback' not in err, err
+    lines = [x for x in err.splitlines() if x.startswith('player_node: error:')]
+    assert len(lines) == 1, err
+    assert 'announced on /datum' not in err and 'waiting for subscribers' not in err
+    return lines[0]
+
+
+def test_bad_missing_path(ros2run, ros_env, tmp_path):
+    line = fail_fast(ros2run, ros_env, f'bag:={tmp_path / "nope"}')
+    assert line == f'player_node: error: {tmp_path / "nope"}: no such file or directory'
+
+
+def test_bad_no_bag_parameter(ros2run, ros_env):
+    assert 'parameter bag is required' in fail_fast(ros2run, ros_env)
+
+
+def test_bad_no_imu_topic(ros2run, ros_env, tmp_path):
+    from graft_imu.bagio import NAVSATFIX, BagWriter
+    with BagWriter(tmp_path / 'b') as w:
+        w.add_topic('/fix', NAVSATFIX)
+        w.write('/fix', 10**18, {'latitude': 1.0})
+    line = fail_fast(ros2run, ros_env, f'bag:={tmp_path / "b"}')
+    assert f'{tmp_path / "b"}: no IMU topic (sensor_msgs/msg/Imu)' in line and '/fix [sensor_msgs/msg/NavSatFix]' in line
+
+
+def test_bad_unknown_message_type(ros2run, ros_env, tmp_path):
+    from graft_imu.bagio import BagWriter
+    with BagWriter(tmp_path / 'b') as w:
+        w.add_topic('/imu/data', 'acme_msgs/msg/Imu', msgdef='std_msgs/Header header\nfloat64 x\n')
+        w.write('/imu/data', 10**18, {'x': 1.0})
+    line = fail_fast(ros2run, ros_env, f'bag:={tmp_path / "b"}', 'imu_topic:=/imu/data')
+    assert 'topic /imu/data has message type acme_msgs/msg/Imu, expected sensor_msgs/msg/Imu' in line
+    assert str(tmp_path / 'b') in line
+
+
+def test_bad_stamps_backwards_and_allow(ros2run, ros_env, tmp_path):
+    synth_bag.make_imu_gnss_bag(tmp_path / 'b', n_imu=3000, gnss_every=100, backwards_at=1234)
+    line = fail_fast(ros2run, ros_env, f'bag:={tmp_path / "b"}')
+    assert 'topic /imu/reference: header stamp goes backwards at index 1234' in line
+    assert str(tmp_path / 'b') in line
+    # allowed: warned with the index, then it waits for subscribers -> wait_timeout ends it
+    p = start_player(ros2run, ros_env, f'bag:={tmp_path / "b"}', 'allow_backwards:=true', 'wait_timeout:=1.0')
+    rc, _o, err = finish(p, timeout=60)
+    assert rc == 1 and 'Traceback' not in err
+    assert 'header stamp goes backwards at index 1234 by 0.001000000 s' in err
+    assert err.strip().splitlines()[-1] == ('player_node: error: timed out after 1 s waiting for subscribers '
+                                           'on /imu/reference (0/1), /gnss/fix (0/1)')
+
+
+def test_help_and_interrupt(ros2run, ros_env, tmp_path):
+    out = subprocess.run(list(ros2run) + ['graft_imu', 'player_node', '--help'], env=ros_env,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.startswith('usage: player_node') and 'min_subscribers' in out.stdout
+    synth_bag.make_imu_gnss_bag(tmp_path / 'b', n_imu=1000, gnss_every=100)
+    p = start_player(ros2run, ros_env, f'bag:={tmp_path / "b"}')
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 30:       # wait until it is waiting for subscribers
+        time.sleep(0.2)
+        if p.poll() is not None:
+            break
+        if (tmp_path / 'b').exists() and time.monotonic() - t0 > 3:
+            break
+    p.send_signal(signal.SIGINT)
+    rc, _o, err = finish(p, timeout=30)
+    assert rc == 130 and 'Traceback' not in err and 'player_node: interrupted' in err
