@@ -1,0 +1,937 @@
+"""analyzer_node: record navigation solutions and their errors against the reference into MCAP,
+and compute at the end the Allan deviation of every error channel (issue 6, item 2).
+
+    scripts/ros2run relacc_analyzer analyzer_node --ros-args -p error_class:=gbias -p grade:=mems \\
+        [-p output_dir:=runs] [--params-file src/relacc_analyzer/config/analyzer.yaml]
+
+Inputs (RELIABLE + KEEP_ALL; each remappable): the reference ``/reference/odometry``
+(nav_msgs/Odometry, ``reference:=bag``; ``reference:=none`` records the solutions only), the
+latched ``/datum`` (sensor_msgs/NavSatFix) and one or more solution topics with their mode
+(default ``/ekf/odometry`` forward, ``/ekf/smoothed`` smoothed).  Every topic's end of stream is
+tracked (``<topic>/eos``, ``gnss_ins_ekf.rosio.EosTracker``); the node finishes once every one of
+them is complete and the datum is known -- never on a timeout.
+
+Output per solution topic: a run directory ``output_dir/<grade>-<error_class>-<mode>``
+(``relacc_analyzer.runs`` format: ``run.json``, ``solution.npz``, ``reference.npz``) plus
+
+- ``<run name>.mcap``: ROS 2 MCAP (see ``mcap_recorder``) holding the solution and the reference
+  Odometry messages byte for byte as received (log time = header stamp), the ``/datum`` message,
+  and the errors as ``geometry_msgs/msg/Vector3Stamped`` on ``/errors/position`` (north, east,
+  down [m]), ``/errors/velocity`` (north, east, down [m/s]) and ``/errors/attitude`` (roll,
+  pitch, yaw Euler-angle differences [deg], yaw wrapped to [-180, 180)); error messages carry
+  the solution stamp and ``frame_id`` ``ref_ned`` (the local NED frame of the reference point,
+  see ``nav_errors``).  An error is written as soon as it is computable (solution sample and
+  reference sample of the same stamp both received, datum known), in batches every
+  ``compute_period`` s; the file is flushed every ``flush_period`` s;
+- ``adev.json``: overlapping ADEV of the nine error channels (``nav_errors.CHANNELS``) -- exactly
+  ``compute_errors`` + ``ErrorSeries.on_grid`` + ``adev.oadev`` on the run's arrays, as
+  ``relacc-report`` computes it (function :func:`analyze`).
+
+Matching is by identical stamp (integer ns), as ``nav_errors.compute_errors`` with tolerance 0.
+Rejections (counted by reason per topic, first ``LOG_REJECTIONS`` logged with the stamp; the
+sample is recorded in the MCAP when it could be parsed, but excluded from the arrays and the
+errors): ``malformed_message`` (not a CDR nav_msgs/Odometry), ``wrong_frame_id`` (header.frame_id
+is not ``frame_id``), ``nonfinite_value`` (NaN/Inf in position, orientation or velocity),
+``invalid_quaternion`` (norm < 1e-6), ``duplicate_stamp`` (a stamp already received on that topic:
+the first sample is kept).  received = processed + rejected.
+
+SIGINT / SIGTERM: the node stops taking messages, writes the errors still pending, closes every
+MCAP file (summary + footer: complete and readable) and writes the run directories with
+``"complete": false`` and the counts up to then, logs them and exits 130.  SIGKILL cannot be
+handled: the MCAP file then lacks its summary, but every message up to the last flush (at most
+``flush_period`` s old) is in complete chunks and ``graft_imu.bagio.BagReader`` recovers it; no
+run.json is written.
+
+The processing core (:class:`AnalyzerCore`, :func:`check_params`, :func:`decode_odometry`,
+:func:`vector3_stamped`, :func:`analyze`) is pure Python + numpy and imports no rclpy; ``main``
+is the thin ROS wrapper.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import struct
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from graft_imu.errors import ERROR_CLASSES
+
+from . import adev as A
+from . import nav_errors as ne
+from . import runs
+from .mcap_recorder import COMPRESSIONS, McapRecorder, RecorderError
+
+NODE_NAME = 'analyzer'
+ODOMETRY = 'nav_msgs/msg/Odometry'
+NAVSATFIX = 'sensor_msgs/msg/NavSatFix'
+VECTOR3_STAMPED = 'geometry_msgs/msg/Vector3Stamped'
+ERROR_TOPICS = {'position': '/errors/position', 'velocity': '/errors/velocity',
+                'attitude': '/errors/attitude'}
+ERROR_FRAME = 'ref_ned'
+ADEV_FILE = 'adev.json'
+ADEV_FORMAT = 'relacc-adev'
+LOG_REJECTIONS = 10
+COMPUTE_BATCH = 512          # error samples computed per run and loop iteration (bounded pause)
+REASONS = ('malformed_message', 'wrong_frame_id', 'nonfinite_value', 'invalid_quaternion',
+           'duplicate_stamp')
+
+USAGE = f"""\
+usage: analyzer_node --ros-args -p error_class:=CLASS -p grade:=GRADE [-p NAME:=VALUE ...]
+                     [--params-file analyzer.yaml] [-r FROM:=TO ...]
+
+Records each solution topic with the reference and the navigation errors into a run directory
+(run.json, solution.npz, reference.npz, <run>.mcap, adev.json) and finishes once every input
+topic's end of stream (<topic>/eos) has been received.  Ctrl-C / SIGTERM finish the files with
+what was received (run.json "complete": false).  See docs/analyzer_node.md.
+
+parameters:
+  error_class       {' | '.join(ERROR_CLASSES)} (required): the class injected into the input
+  grade             grade of the injected errors (required; for class none: the run's label)
+  filter_grade      grade whose model tuned the EKF ('' = grade)
+  seed              seed of the grafted errors (-1 = none)
+  source_bag        path of the bag the run was made from (for run.json)
+  output_dir        directory receiving the run directories (default runs)
+  overwrite         replace existing run directories of the same name (default false)
+  solution_topics   nav_msgs/Odometry solution topics (default ['/ekf/odometry', '/ekf/smoothed'])
+  solution_modes    their modes, forward | smoothed (default ['forward', 'smoothed'])
+  reference         bag (subscribe to reference_topic, compute errors; default) | none (record the
+                    solutions only: the report computes errors against the clean run later)
+  reference_topic   default /reference/odometry
+  datum             [lat_deg, lon_deg, h_m] instead of the latched /datum topic
+  frame_id          required header.frame_id of solution and reference ('' = any; default map)
+  orientation_frame map (contract, default) | local (see nav_errors.compute_errors)
+  rate_hz           solution sample rate [Hz] for the ADEV (0 = from the median stamp interval)
+  adev_grid         octave (default) | decade;  per_decade (10);  min_clusters (9)
+  adev_engine       allantools (default) | numba
+  compression       MCAP chunk compression zstd (default) | lz4 | none
+  chunk_size        MCAP chunk size [bytes] (default 1048576)
+  flush_period      seconds between MCAP flushes (default 1.0): what a SIGKILL can lose at most
+  compute_period    seconds between error batches written to the MCAP (default 0.1)
+  progress_period   seconds between progress log lines (default 5; 0 = off)
+"""
+
+PARAMS: dict[str, tuple[Any, str]] = {
+    'error_class': ('', 'error class injected into the input'),
+    'grade': ('', 'grade of the injected errors'),
+    'filter_grade': ('', "grade whose model tuned the EKF ('' = grade)"),
+    'seed': (-1, 'seed of the grafted errors (-1 = none)'),
+    'source_bag': ('', 'bag the run was made from'),
+    'output_dir': ('runs', 'directory receiving the run directories'),
+    'overwrite': (False, 'replace existing run directories'),
+    'solution_topics': (['/ekf/odometry', '/ekf/smoothed'], 'nav_msgs/Odometry solution topics'),
+    'solution_modes': (['forward', 'smoothed'], 'mode of each solution topic'),
+    'reference': ('bag', 'bag | none'),
+    'reference_topic': ('/reference/odometry', 'reference nav_msgs/Odometry topic'),
+    'datum': (None, '[lat_deg, lon_deg, h_m] (default: the latched /datum topic)'),
+    'frame_id': ('map', "required header.frame_id ('' = any)"),
+    'orientation_frame': ('map', 'map | local'),
+    'rate_hz': (0.0, 'solution sample rate [Hz] (0 = from the stamps)'),
+    'adev_grid': ('octave', 'octave | decade'),
+    'per_decade': (10, 'tau grid points per decade (decade grid)'),
+    'min_clusters': (A.DEFAULT_MIN_CLUSTERS, 'longest tau keeps this many clusters'),
+    'adev_engine': ('allantools', 'allantools | numba'),
+    'compression': ('zstd', 'MCAP chunk compression zstd | lz4 | none'),
+    'chunk_size': (1 << 20, 'MCAP chunk size [bytes]'),
+    'flush_period': (1.0, 'seconds between MCAP flushes'),
+    'compute_period': (0.1, 'seconds between error batches'),
+    'progress_period': (5.0, 'seconds between progress log lines (0 = off)'),
+}
+
+
+class ConfigError(ValueError):
+    """Invalid node parameters (one-line message naming the parameter)."""
+
+
+class AnalyzerError(RuntimeError):
+    """A run that cannot be written (one-line message naming the file)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# CDR: nav_msgs/Odometry in, geometry_msgs/Vector3Stamped out (no decoder round trip)
+
+_ENCAPSULATION = {0: '>', 1: '<'}          # CDR_BE, CDR_LE (byte 1 of the encapsulation header)
+# offsets from the 8-aligned start of pose.pose.position
+O_POS, O_QUAT, O_PCOV, O_LIN, O_ANG, O_TCOV, O_END = 0, 24, 56, 344, 368, 392, 680
+_UNPACK = {e: (struct.Struct(e + 'iII').unpack_from, struct.Struct(e + 'I').unpack_from,
+               struct.Struct(e + '7d').unpack_from, struct.Struct(e + '3d').unpack_from)
+           for e in ('<', '>')}
+
+
+class MalformedOdometry(ValueError):
+    """Raw bytes that are not a CDR-serialized nav_msgs/Odometry."""
+
+
+def _string(raw, pos, n, unpack_u32, what):
+    """(text, end) of a CDR string whose length field is at ``pos``."""
+    if pos + 4 > n:
+        raise MalformedOdometry(f'{n} bytes, too short for {what}')
+    slen, = unpack_u32(raw, pos)
+    if slen < 1 or pos + 4 + slen > n or raw[pos + 3 + slen] != 0:
+        raise MalformedOdometry(f'bad {what} string (length field {slen}, message {n} bytes)')
+    return bytes(raw[pos + 4:pos + 3 + slen]).decode('utf-8', 'replace'), pos + 4 + slen
+
+
+def decode_odometry(raw):
+    """``(stamp_ns, frame_id, child_frame_id, values)`` of a serialized nav_msgs/Odometry;
+    ``values`` = position (3), orientation x, y, z, w (4), twist.linear (3).  Raises
+    :class:`MalformedOdometry`."""
+    n = len(raw)
+    if n < 20:
+        raise MalformedOdometry(f'{n} bytes, too short for a nav_msgs/Odometry')
+    if raw[0] != 0 or raw[1] not in _ENCAPSULATION:
+        raise MalformedOdometry(f'unsupported CDR encapsulation 0x{raw[0]:02x}{raw[1]:02x} '
+                                '(expected plain CDR, 0x0000 or 0x0001)')
+    e = _ENCAPSULATION[raw[1]]
+    u_stamp, u_u32, u_7d, u_3d = _UNPACK[e]
+    sec, nsec, _ = u_stamp(raw, 4)
+    if nsec >= 1_000_000_000:
+        raise MalformedOdometry(f'header.stamp.nanosec {nsec} >= 1e9')
+    frame_id, p = _string(raw, 12, n, u_u32, 'header.frame_id')
+    p = 4 + ((p - 4 + 3) & ~3)            # CDR alignment is relative to the end of the 4-byte header
+    child, p = _string(raw, p, n, u_u32, 'child_frame_id')
+    base = 4 + ((p - 4 + 7) & ~7)
+    if base + O_END > n:
+        raise MalformedOdometry(f'{n} bytes, expected {base + O_END} for a nav_msgs/Odometry with '
+                                f'these frame ids')
+    return (sec * 1_000_000_000 + nsec, frame_id, child,
+            u_7d(raw, base + O_POS) + u_3d(raw, base + O_LIN))
+
+
+def vector3_stamped(stamp_ns: int, xyz, frame_id: str = ERROR_FRAME) -> bytes:
+    """CDR (little endian) of a geometry_msgs/Vector3Stamped."""
+    fid = frame_id.encode() + b'\0'
+    head = b'\x00\x01\x00\x00' + struct.pack('<iII', *divmod(int(stamp_ns), 1_000_000_000), len(fid)) + fid
+    head += b'\0' * (-(len(head) - 4) % 8)
+    return head + struct.pack('<3d', *xyz)
+
+
+def _vector3_stamped_batch(stamps, values, frame_id=ERROR_FRAME):
+    """``vector3_stamped`` for rows of ``values`` (M, 3), fast: a template patched per row."""
+    tmpl = bytearray(vector3_stamped(0, (0.0, 0.0, 0.0), frame_id))
+    off = len(tmpl) - 24
+    pack_st = struct.Struct('<iI').pack_into
+    pack3 = struct.Struct('<3d').pack_into
+    out = []
+    for st, v in zip(stamps.tolist(), values.tolist()):
+        pack_st(tmpl, 4, *divmod(st, 1_000_000_000))
+        pack3(tmpl, off, *v)
+        out.append(bytes(tmpl))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# batch analysis (the same numbers as relacc-report's analyze_run)
+
+
+def analyze(solution: ne.Trajectory, reference, datum_rad, rate_hz: float, orientation_frame='map',
+            grid='octave', per_decade=10, min_clusters=A.DEFAULT_MIN_CLUSTERS, engine='allantools'):
+    """Errors and ADEV of one solution: ``compute_errors`` (tolerance 0) -> ``on_grid(rate_hz)``
+    -> ``oadev`` on ``averaging_factors`` of the grid length.  Returns
+    ``(ErrorSeries, grid values (K, 9), n_gap_rows, AdevResult)``."""
+    err = ne.compute_errors(solution, reference, datum_rad, 0, orientation_frame)
+    values, n_gap = err.on_grid(rate_hz)
+    m = A.averaging_factors(values.shape[0], grid, per_decade, min_clusters)
+    return err, values, n_gap, A.oadev(values, rate_hz, m / rate_hz, engine=engine)
+
+
+def estimate_rate(stamp_ns) -> float | None:
+    """Sample rate [Hz] = 1e9 / median interval of the sorted unique stamps, snapped to the nearest
+    integer Hz when within 1e-4 relative (None for fewer than two stamps)."""
+    s = np.unique(np.asarray(stamp_ns, dtype=np.int64))
+    if s.size < 2:
+        return None
+    rate = 1e9 / float(np.median(np.diff(s)))
+    r = round(rate)
+    return float(r) if r > 0 and abs(rate - r) <= 1e-4 * rate else rate
+
+
+def _nan_to_none(a):
+    return [None if not math.isfinite(x) else float(x) for x in np.asarray(a, dtype=np.float64).ravel()]
+
+
+def adev_document(res: A.AdevResult, n_gap_rows: int, settings: dict) -> dict:
+    """The content of ``adev.json`` (NaN as null)."""
+    return {
+        'format': ADEV_FORMAT, 'version': 1, 'rate_hz': res.rate, 'n_samples': res.n_samples,
+        'n_gap_rows': int(n_gap_rows), 'channels': list(ne.CHANNELS), 'units': list(ne.UNITS),
+        'taus_s': _nan_to_none(res.taus),
+        'adev': {c: _nan_to_none(res.adev[:, k]) for k, c in enumerate(ne.CHANNELS)},
+        'n_terms': {c: [int(x) for x in res.n_terms[:, k]] for k, c in enumerate(ne.CHANNELS)},
+        'n_nan': {c: int(res.n_nan[k]) for k, c in enumerate(ne.CHANNELS)},
+        'estimator': 'overlapping ADEV (allantools oadev convention), NaN samples and unmatched '
+                     'stamps excluded', **settings,
+    }
+
+
+def load_adev(path) -> dict:
+    """Read an ``adev.json``; returns it with ``taus_s`` (T,) and ``adev`` (T, 9) as arrays (NaN
+    for null)."""
+    d = json.loads(Path(path).read_text())
+    if d.get('format') != ADEV_FORMAT:
+        raise AnalyzerError(f'{path}: not a {ADEV_FORMAT} file')
+    d['taus_s'] = np.asarray(d['taus_s'], dtype=np.float64)
+    d['adev'] = np.array([[np.nan if x is None else x for x in d['adev'][c]] for c in d['channels']],
+                         dtype=np.float64).T.reshape(d['taus_s'].size, len(d['channels']))
+    return d
+
+
+# ---------------------------------------------------------------------------------------------
+# parameters
+
+
+def check_params(p: dict) -> dict:
+    """Validate the node parameters (a dict as declared in :data:`PARAMS`); returns a config dict.
+    Raises :class:`ConfigError` (one line)."""
+    from graft_imu.player_node import PlanError, parse_datum
+    full = {k: v[0] for k, v in PARAMS.items()}
+    full.update({k: v for k, v in p.items() if v is not None or k == 'datum'})
+    p = full
+    c: dict[str, Any] = {}
+    if p['error_class'] not in ERROR_CLASSES:
+        raise ConfigError(f'parameter error_class: {p["error_class"]!r} is not one of '
+                          f'{", ".join(ERROR_CLASSES)}' if p['error_class'] else
+                          f'parameter error_class is required ({" | ".join(ERROR_CLASSES)})')
+    if not isinstance(p['grade'], str) or not p['grade'].strip():
+        raise ConfigError('parameter grade is required (grade of the injected errors, e.g. mems)')
+    c['error_class'], c['grade'] = p['error_class'], p['grade'].strip()
+    c['filter_grade'] = (p['filter_grade'] or '').strip() or c['grade']
+    seed = p['seed']
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < -1:
+        raise ConfigError(f'parameter seed: expected an integer >= 0 (or -1 = none), got {seed!r}')
+    c['seed'] = None if seed == -1 else seed
+    c['source_bag'] = p['source_bag'] or None
+    c['output_dir'] = Path(p['output_dir'] or '.')
+    c['overwrite'] = bool(p['overwrite'])
+    topics, modes = list(p['solution_topics'] or []), list(p['solution_modes'] or [])
+    if not topics:
+        raise ConfigError('parameter solution_topics: at least one topic is needed')
+    if len(modes) != len(topics):
+        raise ConfigError(f'parameters solution_topics / solution_modes: {len(topics)} topic(s) but '
+                          f'{len(modes)} mode(s); give one mode per topic')
+    for m in modes:
+        if m not in runs.MODES:
+            raise ConfigError(f'parameter solution_modes: {m!r} is not one of {", ".join(runs.MODES)}')
+    if len(set(topics)) != len(topics):
+        raise ConfigError(f'parameter solution_topics: a topic is listed twice ({topics})')
+    if len(set(modes)) != len(modes):
+        raise ConfigError(f'parameter solution_modes: two topics with the same mode ({modes}) would '
+                          'write the same run directory')
+    c['solutions'] = list(zip(topics, modes))
+    if p['reference'] not in ('bag', 'none'):
+        raise ConfigError(f'parameter reference: {p["reference"]!r} is not one of bag, none')
+    c['reference'] = p['reference'] == 'bag'
+    c['reference_topic'] = p['reference_topic']
+    if c['reference'] and c['reference_topic'] in topics:
+        raise ConfigError(f'parameter reference_topic: {c["reference_topic"]} is also a solution topic')
+    try:
+        d = parse_datum(p['datum'])
+    except PlanError as err:
+        raise ConfigError(str(err)) from None
+    c['datum_deg'] = d
+    c['frame_id'] = p['frame_id'] or ''
+    if p['orientation_frame'] not in runs.ORIENTATION_FRAMES:
+        raise ConfigError(f'parameter orientation_frame: {p["orientation_frame"]!r} is not one of '
+                          f'{", ".join(runs.ORIENTATION_FRAMES)}')
+    c['orientation_frame'] = p['orientation_frame']
+    for k in ('rate_hz', 'flush_period', 'compute_period', 'progress_period'):
+        v = p[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise ConfigError(f'parameter {k}: expected a number >= 0, got {v!r}')
+        c[k] = float(v)
+    if c['flush_period'] <= 0:
+        raise ConfigError('parameter flush_period must be > 0')
+    if p['adev_grid'] not in A.GRIDS:
+        raise ConfigError(f'parameter adev_grid: {p["adev_grid"]!r} is not one of {", ".join(A.GRIDS)}')
+    if p['adev_engine'] not in A.ENGINES:
+        raise ConfigError(f'parameter adev_engine: {p["adev_engine"]!r} is not one of '
+                          f'{", ".join(A.ENGINES)}')
+    for k, lo in (('per_decade', 1), ('min_clusters', 2), ('chunk_size', 1024)):
+        v = p[k]
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            raise ConfigError(f'parameter {k}: expected an integer >= {lo}, got {v!r}')
+        c[k] = v
+    c['adev'] = {'grid': p['adev_grid'], 'per_decade': c['per_decade'],
+                 'min_clusters': c['min_clusters'], 'engine': p['adev_engine']}
+    if p['compression'] not in COMPRESSIONS:
+        raise ConfigError(f'parameter compression: {p["compression"]!r} is not one of '
+                          f'{", ".join(COMPRESSIONS)}')
+    c['compression'] = p['compression']
+    return c
+
+
+# ---------------------------------------------------------------------------------------------
+# the core
+
+
+class _Samples:
+    """Accepted odometry samples in arrival order: stamps (n,) and values (n, 10) [pos, quat xyzw,
+    body velocity], growing by doubling."""
+
+    def __init__(self):
+        self.stamp = np.empty(1024, dtype=np.int64)
+        self.vals = np.empty((1024, 10))
+        self.n = 0
+
+    def append(self, stamp, vals) -> int:
+        if self.n == self.stamp.size:
+            self.stamp = np.concatenate([self.stamp, np.empty_like(self.stamp)])
+            self.vals = np.concatenate([self.vals, np.empty_like(self.vals)])
+        k = self.n
+        self.stamp[k] = stamp
+        self.vals[k] = vals
+        self.n = k + 1
+        return k
+
+    def trajectory(self, name, rows=None) -> ne.Trajectory:
+        st, v = self.stamp[:self.n], self.vals[:self.n]
+        if rows is not None:
+            st, v = st[rows], v[rows]
+        return ne.Trajectory(st, v[:, 0:3], v[:, 3:7], v[:, 7:10], name=name)
+
+
+class _Topic:
+    """One input topic: accepted samples, stamps seen, counts."""
+
+    def __init__(self, topic):
+        self.topic = topic
+        self.samples = _Samples()
+        self.seen: dict[int, int] = {}
+        self.received = 0
+        self.rejected: dict[str, int] = {}
+        self.recorded = 0
+
+    @property
+    def processed(self):
+        return self.samples.n
+
+    def counts(self) -> dict:
+        return {'topic': self.topic, 'received': self.received, 'processed': self.processed,
+                'rejected': sum(self.rejected.values()), 'rejected_by_reason': dict(self.rejected),
+                'recorded_in_mcap': self.recorded}
+
+    def line(self) -> str:
+        rej = sum(self.rejected.values())
+        why = f' ({", ".join(f"{r} {n}" for r, n in sorted(self.rejected.items()))})' if rej else ''
+        return f'{self.topic}: received {self.received}, processed {self.processed}, rejected {rej}{why}'
+
+
+class _Run:
+    """One solution topic and its run directory / recording."""
+
+    def __init__(self, topic, mode, run_dir, name):
+        self.t = _Topic(topic)
+        self.mode = mode
+        self.run_dir = run_dir
+        self.name = name
+        self.mcap_path = run_dir / f'{name}.mcap'
+        self.rec: McapRecorder | None = None
+        self.waiting: dict[int, int] = {}          # stamp -> solution row without reference yet
+        self.pairs: list[tuple[int, int]] = []     # (solution row, reference row) to compute
+        self.errors_written = 0
+        self.datum_written = False
+        self.first_log: int | None = None          # log time of the first recorded message
+
+
+class AnalyzerCore:
+    """Everything of the node but ROS: feed it raw CDR messages, call :meth:`compute_pending`,
+    :meth:`flush` periodically and :meth:`finish` once.
+
+    ``cfg`` from :func:`check_params`; ``topics`` optionally maps the configured topic names to the
+    resolved ones (remapping) used in the recordings and counts.
+    """
+
+    def __init__(self, cfg: dict, resolved: dict[str, str] | None = None, log=None):
+        self.cfg = cfg
+        res = resolved or {}
+        self.log = log or (lambda level, msg: None)
+        self.reference = _Topic(res.get(cfg['reference_topic'], cfg['reference_topic'])) \
+            if cfg['reference'] else None
+        self.runs = []
+        for topic, mode in cfg['solutions']:
+            name = runs.run_name(cfg['grade'], cfg['error_class'], mode)
+            self.runs.append(_Run(res.get(topic, topic), mode, cfg['output_dir'] / name, name))
+        self.datum_topic = res.get('/datum', '/datum')
+        self.datum_deg = cfg['datum_deg']
+        self.datum_source = 'parameter datum' if self.datum_deg is not None else None
+        self.datum_raw: bytes | None = None
+        self.datum_stamp = 0
+        self.datum_counts = {'received': 0, 'rejected': 0}
+        self._typestore = None
+        self.logged_rejections = 0
+        self.opened = False
+        self.finished = False
+
+    # -- set-up
+    @property
+    def datum_rad(self):
+        if self.datum_deg is None:
+            return None
+        lat, lon, h = self.datum_deg
+        return (math.radians(lat), math.radians(lon), float(h))
+
+    def open(self) -> None:
+        """Create the run directories and their MCAP files (refuses existing ones unless overwrite)."""
+        for r in self.runs:
+            if r.run_dir.exists() and any(r.run_dir.iterdir()):
+                if not self.cfg['overwrite']:
+                    raise AnalyzerError(f'{r.run_dir}: exists and is not empty, not overwriting '
+                                        '(set overwrite:=true or another output_dir)')
+                if not (r.run_dir / runs.RUN_JSON).is_file() and not any(r.run_dir.glob('*.mcap')):
+                    raise AnalyzerError(f'{r.run_dir}: exists and is not a run directory, not '
+                                        'overwriting it')
+                shutil.rmtree(r.run_dir)
+        try:
+            for r in self.runs:
+                self._open_run(r)
+        except AnalyzerError:
+            for r in self.runs:
+                if r.rec is not None:
+                    r.rec.close()
+            raise
+        self.opened = True
+
+    def _open_run(self, r: _Run) -> None:
+        try:
+            r.run_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise AnalyzerError(f'{r.run_dir}: cannot create: {err.strerror}') from None
+        try:
+            r.rec = McapRecorder(r.mcap_path, compression=self.cfg['compression'],
+                                 chunk_size=self.cfg['chunk_size'])
+            r.rec.add_topic(r.t.topic, ODOMETRY, 'data')
+            if self.reference is not None:
+                r.rec.add_topic(self.reference.topic, ODOMETRY, 'data')
+                for g in ERROR_TOPICS.values():
+                    r.rec.add_topic(g, VECTOR3_STAMPED, 'data')
+            r.rec.add_topic(self.datum_topic, NAVSATFIX, 'latched')
+        except RecorderError as err:
+            raise AnalyzerError(str(err)) from None
+
+    # -- input
+    def _reject(self, t: _Topic, reason: str, stamp_ns, detail: str):
+        t.rejected[reason] = t.rejected.get(reason, 0) + 1
+        if self.logged_rejections < LOG_REJECTIONS:
+            self.logged_rejections += 1
+            more = ' (further rejections are only counted)' if self.logged_rejections == LOG_REJECTIONS else ''
+            at = f'stamp {stamp_ns} ns' if stamp_ns is not None else f'message {t.received}'
+            self.log('warning', f'{t.topic}: {at}: rejected ({reason}): {detail}{more}')
+
+    def _accept(self, t: _Topic, raw):
+        """Parse and check one Odometry; returns (stamp, values) or (stamp or None, None)."""
+        t.received += 1
+        try:
+            stamp, frame_id, _child, vals = decode_odometry(raw)
+        except MalformedOdometry as err:
+            self._reject(t, 'malformed_message', None, str(err))
+            return None, None
+        if self.cfg['frame_id'] and frame_id != self.cfg['frame_id']:
+            self._reject(t, 'wrong_frame_id', stamp, f'header.frame_id {frame_id!r}, expected '
+                                                     f'{self.cfg["frame_id"]!r}')
+            return stamp, None
+        if not all(map(math.isfinite, vals)):
+            self._reject(t, 'nonfinite_value', stamp, 'NaN/Inf in position, orientation or velocity')
+            return stamp, None
+        if vals[3] ** 2 + vals[4] ** 2 + vals[5] ** 2 + vals[6] ** 2 < 1e-12:
+            self._reject(t, 'invalid_quaternion', stamp, 'orientation quaternion of norm < 1e-6')
+            return stamp, None
+        if stamp in t.seen:
+            self._reject(t, 'duplicate_stamp', stamp, 'stamp already received on this topic (first kept)')
+            return stamp, None
+        t.seen[stamp] = t.samples.append(stamp, vals)
+        return stamp, vals
+
+    def _record(self, r: _Run, topic, stamp, raw):
+        if r.first_log is None:
+            r.first_log = stamp
+        if not r.datum_written and self.datum_raw is not None:
+            r.rec.write(self.datum_topic, stamp, self.datum_raw)
+            r.datum_written = True
+        r.rec.write(topic, stamp, raw)
+
+    def on_reference(self, raw) -> None:
+        t = self.reference
+        stamp, vals = self._accept(t, raw)
+        if stamp is None:
+            return
+        for r in self.runs:
+            self._record(r, t.topic, stamp, raw)
+        t.recorded += 1
+        if vals is None:
+            return
+        row = t.seen[stamp]
+        for r in self.runs:
+            k = r.waiting.pop(stamp, None)
+            if k is not None:
+                r.pairs.append((k, row))
+
+    def on_solution(self, index: int, raw) -> None:
+        r = self.runs[index]
+        stamp, vals = self._accept(r.t, raw)
+        if stamp is None:
+            return
+        self._record(r, r.t.topic, stamp, raw)
+        r.t.recorded += 1
+        if vals is None or self.reference is None:
+            return
+        k = r.t.seen[stamp]
+        j = self.reference.seen.get(stamp)
+        if j is None:
+            r.waiting[stamp] = k
+        else:
+            r.pairs.append((k, j))
+
+    def on_datum(self, raw) -> None:
+        """A /datum NavSatFix (raw CDR).  The first valid one is used; a different later one is
+        logged and ignored."""
+        self.datum_counts['received'] += 1
+        if self._typestore is None:
+            from graft_imu.bagio import jazzy_typestore
+            self._typestore = jazzy_typestore()
+        try:
+            m = self._typestore.deserialize_cdr(bytes(raw), NAVSATFIX)
+            d = (float(m.latitude), float(m.longitude), float(m.altitude))
+            stamp = int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
+        except Exception as err:  # noqa: BLE001  any decoding failure of foreign bytes
+            self.datum_counts['rejected'] += 1
+            self.log('error', f'{self.datum_topic}: malformed sensor_msgs/NavSatFix rejected ({" ".join(str(err).split())})')
+            return
+        if not (all(map(math.isfinite, d)) and abs(d[0]) <= 90 and abs(d[1]) <= 180):
+            self.datum_counts['rejected'] += 1
+            self.log('error', f'{self.datum_topic}: stamp {stamp} ns: invalid datum {d} rejected')
+            return
+        if self.datum_deg is not None:
+            if max(abs(d[0] - self.datum_deg[0]), abs(d[1] - self.datum_deg[1])) > 1e-9 or \
+                    abs(d[2] - self.datum_deg[2]) > 1e-4:
+                self.log('warning', f'{self.datum_topic}: stamp {stamp} ns: datum {d} differs from the one in use '
+                                    f'{self.datum_deg} ({self.datum_source}); ignored')
+            return
+        self.datum_deg, self.datum_raw, self.datum_stamp = d, bytes(raw), stamp
+        self.datum_source = f'topic {self.datum_topic}'
+        self.log('info', f'datum ({d[0]:.9f}, {d[1]:.9f}, {d[2]:.3f}) from {self.datum_topic}')
+
+    # -- processing
+    def pending(self) -> int:
+        return sum(len(r.pairs) for r in self.runs)
+
+    def compute_pending(self, max_pairs: int | None = None) -> int:
+        """Compute the errors of the queued pairs (at most ``max_pairs`` per run, oldest first) and
+        write them to the recordings (in stamp order within the batch).  Returns the number of
+        samples written (0 without datum).  The node bounds the batch so that it keeps taking
+        messages (a RELIABLE writer fails a publish its reader does not take for 100 ms)."""
+        datum = self.datum_rad
+        if datum is None or self.reference is None:
+            return 0
+        n = 0
+        for r in self.runs:
+            if not r.pairs:
+                continue
+            take = len(r.pairs) if max_pairs is None else min(int(max_pairs), len(r.pairs))
+            pairs = np.asarray(r.pairs[:take], dtype=np.int64)
+            del r.pairs[:take]
+            sol = r.t.samples.trajectory(r.t.topic, pairs[:, 0])
+            ref = self.reference.samples.trajectory(self.reference.topic, pairs[:, 1])
+            err = ne.compute_errors(sol, ref, datum, 0, self.cfg['orientation_frame'])
+            for g, idx in ne.GROUPS.items():
+                topic = ERROR_TOPICS[g]
+                for st, raw in zip(err.stamp_ns.tolist(),
+                                   _vector3_stamped_batch(err.stamp_ns, err.values[:, list(idx)])):
+                    r.rec.write(topic, st, raw)
+            r.errors_written += len(err.stamp_ns)
+            n += len(err.stamp_ns)
+        return n
+
+    def flush(self) -> int:
+        """Flush every recording; returns the number of messages now safe on the OS side."""
+        return sum(r.rec.flush() for r in self.runs if r.rec is not None)
+
+    def progress(self) -> str:
+        parts = [self.reference.line()] if self.reference is not None else []
+        for r in self.runs:
+            parts.append(f'{r.t.line()}, errors written {r.errors_written}'
+                         + (f', MCAP flushed {r.rec.flushed}/{r.rec.written}' if r.rec else ''))
+        return '; '.join(parts)
+
+    # -- end
+    def finish(self, complete: bool) -> list[dict]:
+        """Write the pending errors, close the recordings, write the run directories.  Returns one
+        summary dict per run.  Never raises for one run's failure: it is logged and reported."""
+        if self.finished:
+            return []
+        self.finished = True
+        out = []
+        try:
+            try:
+                self.compute_pending()
+            except Exception as err:  # noqa: BLE001
+                self.log('error', f'errors of the last batch not written: {" ".join(str(err).split())}')
+        finally:
+            for r in self.runs:
+                if r.rec is None:
+                    continue
+                try:
+                    if not r.datum_written and self.datum_raw is not None:
+                        r.rec.write(self.datum_topic, r.first_log if r.first_log is not None
+                                    else self.datum_stamp, self.datum_raw)
+                        r.datum_written = True
+                    r.rec.close()
+                except RecorderError as err:
+                    self.log('error', str(err))
+        for r in self.runs:
+            try:
+                out.append(self._write_run(r, complete))
+            except (AnalyzerError, runs.RunFormatError, OSError) as err:
+                self.log('error', f'{r.run_dir}: run directory not written: {" ".join(str(err).split())}')
+                out.append({'run_dir': str(r.run_dir), 'written': False, 'error': str(err),
+                            'counts': r.t.counts()})
+        return out
+
+    def _write_run(self, r: _Run, complete: bool) -> dict:
+        summary = {'run_dir': str(r.run_dir), 'mcap': str(r.mcap_path), 'written': False,
+                   'counts': r.t.counts(), 'errors_written': r.errors_written,
+                   'recorded': dict(r.rec.counts) if r.rec else {}}
+        if r.t.processed == 0:
+            raise AnalyzerError(f'no valid solution samples received on {r.t.topic} '
+                                f'({r.t.line()}); the MCAP file is kept')
+        if self.datum_deg is None:
+            raise AnalyzerError('no datum received (latched /datum topic, or parameter datum); '
+                                'the MCAP file is kept')
+        sol = r.t.samples.trajectory('solution')
+        rate = self.cfg['rate_hz'] or estimate_rate(sol.stamp_ns)
+        if not rate:
+            raise AnalyzerError(f'cannot estimate the sample rate from {r.t.processed} solution '
+                                'sample(s); set rate_hz')
+        extra = {'complete': bool(complete), 'recording': r.mcap_path.name,
+                 'solution_topic': r.t.topic, 'node': 'relacc_analyzer/analyzer_node',
+                 'reference_topic': self.reference.topic if self.reference else None,
+                 'datum_source': self.datum_source, 'error_topics': None, 'error_frame': None,
+                 'coverage': None, 'rmse': None, 'adev': None, 'adev_note': None,
+                 'errors_written': r.errors_written}
+        counts = {'solution': r.t.counts(), 'datum': dict(self.datum_counts)}
+        ref = None
+        if self.reference is not None:
+            counts['reference'] = self.reference.counts()
+            extra['error_topics'] = dict(ERROR_TOPICS)
+            extra['error_frame'] = ERROR_FRAME
+            if self.reference.processed:
+                ref = self.reference.samples.trajectory('reference')
+                try:
+                    err, _grid, n_gap, res = analyze(sol, ref, self.datum_rad, rate,
+                                                     self.cfg['orientation_frame'], **self.cfg['adev'])
+                except (ne.NavErrorsError, A.AdevError) as exc:
+                    extra['adev_note'] = str(exc)
+                    self.log('warning', f'{r.run_dir}: no ADEV: {exc}')
+                else:
+                    extra['coverage'] = err.coverage.as_dict()
+                    rm, _n = ne.rmse(err.values)
+                    extra['rmse'] = dict(zip(ne.CHANNELS, _nan_to_none(rm)))
+                    doc = adev_document(res, n_gap, self.cfg['adev'])
+                    tmp = r.run_dir / (ADEV_FILE + '.tmp')
+                    tmp.write_text(json.dumps(doc, indent=1) + '\n')
+                    os.replace(tmp, r.run_dir / ADEV_FILE)
+                    extra['adev'] = ADEV_FILE
+                    summary['coverage'] = err.coverage.line()
+            else:
+                extra['adev_note'] = f'no valid reference samples ({self.reference.line()})'
+        w = runs.RunWriter(r.run_dir, error_class=self.cfg['error_class'], grade=self.cfg['grade'],
+                           mode=r.mode, rate_hz=rate, datum_deg=self.datum_deg, seed=self.cfg['seed'],
+                           filter_grade=self.cfg['filter_grade'], source_bag=self.cfg['source_bag'],
+                           orientation_frame=self.cfg['orientation_frame'], extra=extra)
+        w.solution.add(sol.stamp_ns, sol.position, sol.orientation, sol.velocity)
+        if ref is not None:
+            w.reference.add(ref.stamp_ns, ref.position, ref.orientation, ref.velocity)
+        w.finish(counts)
+        summary.update(written=True, rate_hz=rate, adev=extra['adev'], adev_note=extra['adev_note'])
+        return summary
+
+
+# ---------------------------------------------------------------------------------------------
+# node
+
+
+_FLOAT_PARAMS = tuple(k for k, (v, _d) in PARAMS.items() if isinstance(v, float))
+
+
+def _declare(node, rosio) -> dict:
+    spec = {k: ((None, d) if k in _FLOAT_PARAMS else (v, d)) for k, (v, d) in PARAMS.items()}
+    p = rosio.declare_parameters(node, spec)
+    for k in _FLOAT_PARAMS:
+        v = p[k]
+        if v is None:
+            p[k] = PARAMS[k][0]
+        elif isinstance(v, int) and not isinstance(v, bool):
+            p[k] = float(v)
+        elif not isinstance(v, float):
+            raise rosio.NodeError(f'parameter {k}: expected a number, got {v!r}', code=2)
+    return p
+
+
+class _StopSignals:
+    """SIGINT/SIGTERM set a flag (the main loop finishes the files); a second one interrupts."""
+
+    def __init__(self):
+        self.signum = None
+        self._old = {}
+
+    def __enter__(self):
+        import rclpy.signals
+        rclpy.signals.uninstall_signal_handlers()   # rclpy would shut the context down at once
+        for s in (signal.SIGINT, signal.SIGTERM):
+            self._old[s] = signal.signal(s, self._handle)
+        return self
+
+    def _handle(self, signum, _frame):
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def __exit__(self, *exc):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        return False
+
+
+def _run(args) -> int:
+    from rclpy.node import Node
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import NavSatFix
+    from gnss_ins_ekf import rosio
+
+    node = Node(NODE_NAME)
+    log = node.get_logger()
+
+    def say(level, msg):   # one call site per severity (rclpy refuses to change it per site)
+        if level == 'info':
+            log.info(msg)
+        elif level == 'warning':
+            log.warning(msg)
+        else:
+            log.error(msg)
+
+    core = None
+    try:
+        p = _declare(node, rosio)
+        try:
+            cfg = check_params(p)
+        except ConfigError as err:
+            raise rosio.NodeError(str(err), code=2) from None
+        with _StopSignals() as stop:
+            # resolve (remapped) names, open the run directories, only then subscribe: a producer
+            # waiting for this subscriber must not start while the output cannot be written
+            wanted = [t for t, _m in cfg['solutions']] + ([cfg['reference_topic']] if cfg['reference'] else [])
+            if cfg['datum_deg'] is None:
+                wanted.append(rosio.DATUM_TOPIC)
+            resolved = {t: node.resolve_topic_name(t) for t in wanted}
+            core = AnalyzerCore(cfg, resolved, say)
+            try:
+                core.open()
+            except AnalyzerError as err:
+                raise rosio.NodeError(str(err)) from None
+            tracker = rosio.EosTracker(node)
+            names = [resolved[t] for t, _m in cfg['solutions']]
+            ref_name = resolved.get(cfg['reference_topic']) if cfg['reference'] else None
+
+            def on_sol(k, raw):
+                if not core.finished:
+                    core.on_solution(k, raw)
+                    tracker.received(names[k])
+
+            def on_ref(raw):
+                if not core.finished:
+                    core.on_reference(raw)
+                    tracker.received(ref_name)
+
+            subs = []
+            if cfg['datum_deg'] is None:
+                subs.append(node.create_subscription(NavSatFix, rosio.DATUM_TOPIC,
+                                                     lambda raw: core.on_datum(raw),
+                                                     rosio.LATCHED_QOS, raw=True))
+            for k, (topic, _mode) in enumerate(cfg['solutions']):
+                subs.append(node.create_subscription(Odometry, topic, lambda raw, k=k: on_sol(k, raw),
+                                                     rosio.DATA_QOS, raw=True))
+                tracker.track(subs[-1])
+            if cfg['reference']:
+                subs.append(node.create_subscription(Odometry, cfg['reference_topic'], on_ref,
+                                                     rosio.DATA_QOS, raw=True))
+                tracker.track(subs[-1])
+            for r in core.runs:
+                log.info(f'{r.t.topic} ({r.mode}) -> {r.run_dir} (recording {r.mcap_path.name})')
+            log.info(f'reference: {ref_name}' if ref_name else
+                     'reference none: recording the solutions only (no errors, no ADEV)')
+            complete = _spin(node, rosio, core, tracker, stop, cfg, log)
+            summaries = core.finish(complete)
+            for s in summaries:
+                c = s['counts']
+                state = 'complete' if complete else 'INCOMPLETE (interrupted)'
+                log.info(f'{s["run_dir"]}: {state}; {c["topic"]}: received {c["received"]}, processed '
+                         f'{c["processed"]}, rejected {c["rejected"]}'
+                         + (f' {c["rejected_by_reason"]}' if c['rejected'] else '')
+                         + f', recorded {c["recorded_in_mcap"]}; errors written '
+                         f'{s.get("errors_written", 0)}'
+                         + (f'; {s["coverage"]}' if s.get('coverage') else '')
+                         + (f'; ADEV -> {s["adev"]}' if s.get('adev') else '')
+                         + ('' if s['written'] else '; run directory NOT written'))
+            if core.reference is not None:
+                log.info(f'reference {core.reference.line()}')
+            if stop.signum is not None:
+                log.warning(f'interrupted by signal {stop.signum}: files finished with what was '
+                            f'received: {core.progress()}')
+                raise KeyboardInterrupt
+            if not all(s['written'] for s in summaries):
+                raise rosio.NodeError('not every run directory could be written (see above)')
+            return 0
+    finally:
+        if core is not None and core.opened and not core.finished:
+            core.finish(False)                      # an unexpected error: keep what was received
+        node.destroy_node()
+
+
+def _spin(node, rosio, core: AnalyzerCore, tracker, stop, cfg, log) -> bool:
+    """Spin until every input is complete (True) or a stop signal arrived (False)."""
+    ex = rosio.make_executor()
+    ex.add_node(node)
+    t0 = time.monotonic()
+    next_compute = t0 + cfg['compute_period']
+    next_flush = t0 + cfg['flush_period']
+    period = cfg['progress_period']
+    next_log = t0 + period if period else math.inf
+    try:
+        while stop.signum is None:
+            ex.spin_once(timeout_sec=0.05)
+            now = time.monotonic()
+            if now >= next_compute or core.pending() >= COMPUTE_BATCH:
+                core.compute_pending(COMPUTE_BATCH)
+                next_compute = now + cfg['compute_period']
+            if now >= next_flush:
+                core.flush()
+                next_flush = now + cfg['flush_period']
+            if tracker.all_complete() and core.datum_deg is not None:
+                log.info(f'end of stream on every input after {now - t0:.2f} s: {core.progress()}')
+                return True
+            if now >= next_log:
+                wait = ''
+                if tracker.all_complete():
+                    wait = '; every input ended, waiting for the datum (latched /datum or parameter datum)'
+                elif tracker.pending():
+                    wait = f'; pending: {tracker.pending()}'
+                log.info(f'progress: {core.progress()}{wait}')
+                next_log = now + period
+        return False
+    finally:
+        ex.shutdown()
+
+
+def main(args=None) -> int:
+    from gnss_ins_ekf import rosio
+    return rosio.run_node('analyzer_node', lambda: _run(args), args, USAGE,
+                          errors=(ConfigError, AnalyzerError, RecorderError))
+
+
+if __name__ == '__main__':
+    sys.exit(main())

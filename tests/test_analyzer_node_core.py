@@ -1,0 +1,385 @@
+"""analyzer_node without ROS: the Odometry CDR parser and Vector3Stamped writer against rosbags, the
+incremental MCAP recorder against rosbags / the mcap reader / bagio's truncated-MCAP recovery, and
+the AnalyzerCore fed raw messages in scrambled cross-topic orders against the batch computation."""
+import json
+import math
+import re
+import pathlib
+import shutil
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / 'tests' / 'helpers'))
+import analyzer_bags as ab  # noqa: E402
+import analyzer_dds as dds  # noqa: E402
+
+from graft_imu.bagio import ODOMETRY, BagReader, jazzy_typestore, make_message, pad_cdr  # noqa: E402
+from relacc_analyzer import adev as A  # noqa: E402
+from relacc_analyzer import analyzer_node as an  # noqa: E402
+from relacc_analyzer import nav_errors as ne  # noqa: E402
+from relacc_analyzer import runs  # noqa: E402
+from relacc_analyzer.mcap_recorder import McapRecorder, RecorderError  # noqa: E402
+
+DATUM_RAD = (math.radians(ab.DATUM_DEG[0]), math.radians(ab.DATUM_DEG[1]), ab.DATUM_DEG[2])
+ERR_TOPICS = ('/errors/position', '/errors/velocity', '/errors/attitude')
+SOL = list(ab.SOLUTION_TOPICS.values())
+NAN_ROWS = (10, 600)
+DUP_ROW = 300
+
+
+@pytest.fixture(scope='module')
+def bag(tmp_path_factory):
+    return ab.make_solution_bag(tmp_path_factory.mktemp('cbag') / 'bag', duration_s=10.0,
+                                nan_rows=NAN_ROWS, dup_row=DUP_ROW)
+
+
+@pytest.fixture(scope='module')
+def ts():
+    return jazzy_typestore()
+
+
+# ------------------------------------------------------------------------------ CDR
+
+
+@pytest.mark.parametrize('little', [True, False])
+@pytest.mark.parametrize('frame,child', [('map', 'base_link'), ('', ''), ('m', 'imu_link_x'),
+                                         ('odom_frame_7', 'b')])
+def test_decode_odometry_matches_rosbags(ts, little, frame, child):
+    rng = np.random.default_rng(len(frame) * 7 + len(child))
+    v = rng.normal(size=10)
+    msg = make_message(ts, ODOMETRY, {
+        'header': {'stamp': {'sec': 1_700_000_123, 'nanosec': 987_654_321}, 'frame_id': frame},
+        'child_frame_id': child,
+        'pose': {'pose': {'position': dict(zip('xyz', v[:3])), 'orientation': dict(zip('xyzw', v[3:7]))},
+                 'covariance': rng.normal(size=36)},
+        'twist': {'twist': {'linear': dict(zip('xyz', v[7:])), 'angular': dict(zip('xyz', rng.normal(size=3)))},
+                  'covariance': rng.normal(size=36)}})
+    raw = pad_cdr(ts.serialize_cdr(msg, ODOMETRY, little_endian=little))
+    st, f, c, vals = an.decode_odometry(raw)
+    assert (st, f, c) == (1_700_000_123_987_654_321, frame, child)
+    assert vals == tuple(v)                       # bit-exact
+
+
+def test_decode_odometry_malformed(ts):
+    good = ab.odometry_raw(ts, 10**18, (1, 2, 3), (0, 0, 0, 1), (4, 5, 6))
+    cases = {
+        good[:12]: 'too short for a nav_msgs/Odometry',
+        b'\x01\x00' + good[2:]: 'unsupported CDR encapsulation 0x0100',
+        good[:12] + b'\xff\x00\x00\x00' + good[16:]: 'bad header.frame_id string',
+        good[:-8]: 'expected',
+    }
+    for raw, what in cases.items():
+        with pytest.raises(an.MalformedOdometry, match=what):
+            an.decode_odometry(raw)
+    bad_ns = bytearray(good)
+    bad_ns[8:12] = (1_500_000_000).to_bytes(4, 'little')
+    with pytest.raises(an.MalformedOdometry, match='nanosec 1500000000 >= 1e9'):
+        an.decode_odometry(bytes(bad_ns))
+
+
+@pytest.mark.parametrize('frame', ['ref_ned', '', 'abc', 'a_longer_frame'])
+def test_vector3_stamped_matches_rosbags(ts, frame):
+    stamps = np.array([0, 1_700_000_000_123_456_789, 5_000_000_001], dtype=np.int64)
+    vals = np.array([[1.5, -2.25, 3e-9], [np.pi, -0.0, 1e300], [0.1, 0.2, 0.3]])
+    batch = an._vector3_stamped_batch(stamps, vals, frame)
+    for st, v, raw in zip(stamps.tolist(), vals, batch):
+        msg = make_message(ts, 'geometry_msgs/msg/Vector3Stamped', {
+            'header': {'stamp': st, 'frame_id': frame}, 'vector': dict(zip('xyz', v))})
+        want = pad_cdr(ts.serialize_cdr(msg, 'geometry_msgs/msg/Vector3Stamped', little_endian=True))
+        assert an.vector3_stamped(st, v, frame) == raw == want
+
+
+# ------------------------------------------------------------------------------ recorder
+
+
+@pytest.mark.parametrize('compression', ['zstd', 'lz4', 'none'])
+def test_recorder_readers_flush_and_kill(ts, tmp_path, compression):
+    path = tmp_path / 'x.mcap'
+    raws = [ab.odometry_raw(ts, 10**18 + k * 5_000_000, (k, 0, 0), (0, 0, 0, 1), (0, 0, 0)) for k in range(3000)]
+    vec = [an.vector3_stamped(10**18 + k * 5_000_000, (k, -k, 0.5)) for k in range(3000)]
+    rec = McapRecorder(path, compression=compression, chunk_size=64 * 1024)
+    rec.add_topic('/odom', ODOMETRY)
+    rec.add_topic('/errors/position', 'geometry_msgs/msg/Vector3Stamped')
+    rec.add_topic('/empty', 'sensor_msgs/msg/NavSatFix', 'latched')
+    for k in range(1500):
+        rec.write('/odom', 10**18 + k * 5_000_000, raws[k])
+        rec.write('/errors/position', 10**18 + k * 5_000_000, vec[k])
+    assert rec.flush() == 3000 == rec.flushed
+    for k in range(1500, 1600):                     # written, not flushed
+        rec.write('/odom', 10**18 + k * 5_000_000, raws[k])
+    # what a SIGKILL leaves now: the file as it is on disk
+    killed = tmp_path / 'killed.mcap'
+    shutil.copyfile(path, killed)
+    with BagReader(killed) as r:
+        assert r.truncation is not None
+        got = [(t, bytes(raw)) for t, _mt, _ts, raw in r.messages()]
+    # every flushed message and nothing else (chunk boundaries are message boundaries)
+    n_odom = sum(t == '/odom' for t, _ in got)
+    assert len(got) >= 3000 and n_odom >= 1500
+    assert [raw for t, raw in got if t == '/odom'] == raws[:n_odom]
+    assert [raw for t, raw in got if t == '/errors/position'] == vec[:1500]
+    for k in range(1600, 3000):
+        rec.write('/odom', 10**18 + k * 5_000_000, raws[k])
+        rec.write('/errors/position', 10**18 + k * 5_000_000, vec[k])
+    rec.close()
+    rec.close()                                   # idempotent
+    assert rec.counts == {'/odom': 3000, '/errors/position': 2900, '/empty': 0}
+    out = dds.read_mcap_both(path)
+    assert out['profile'] == 'ros2'
+    assert {t: mt for t, (mt, _v) in out['rosbags'].items()} == {
+        '/odom': ODOMETRY, '/errors/position': 'geometry_msgs/msg/Vector3Stamped',
+        '/empty': 'sensor_msgs/msg/NavSatFix'}
+    assert out['rosbags']['/odom'][1] == raws
+    assert out['mcap']['/odom'][:2] == (ODOMETRY, 'ros2msg') and out['mcap']['/odom'][3] == raws
+    assert out['mcap']['/errors/position'][3] == vec[:1500] + vec[1600:]
+    assert out['stats'] == {'/odom': 3000, '/errors/position': 2900}     # zero counts are omitted
+    d = out['mcap']['/errors/position'][2][7]
+    assert (d.header.frame_id, d.vector.x, d.vector.y, d.vector.z) == ('ref_ned', 7.0, -7.0, 0.5)
+    # the embedded schema is the full ROS 2 definition (nested types included)
+    from mcap.reader import make_reader
+    with open(path, 'rb') as f:
+        schemas = {s.name: s.data.decode() for s in make_reader(f).get_summary().schemas.values()}
+    assert 'MSG: geometry_msgs/PoseWithCovariance' in schemas[ODOMETRY]
+    with BagReader(path) as r:                    # complete: no recovery needed
+        assert r.truncation is None and r.topics['/odom'].count == 3000
+
+
+def test_recorder_refusals(tmp_path):
+    (tmp_path / 'a.mcap').write_bytes(b'x')
+    with pytest.raises(RecorderError, match='a.mcap: exists already'):
+        McapRecorder(tmp_path / 'a.mcap')
+    with pytest.raises(RecorderError, match='does not exist'):
+        McapRecorder(tmp_path / 'no' / 'b.mcap')
+    with pytest.raises(RecorderError, match="unknown compression 'bz2'"):
+        McapRecorder(tmp_path / 'c.mcap', compression='bz2')
+    rec = McapRecorder(tmp_path / 'd.mcap')
+    with pytest.raises(RecorderError, match='unknown message type acme/msg/X'):
+        rec.add_topic('/x', 'acme/msg/X')
+    with pytest.raises(RecorderError, match='topic /y not added'):
+        rec.write('/y', 0, b'')
+    rec.close()
+    out = dds.read_mcap_both(tmp_path / 'd.mcap')   # an empty recording is a valid file
+    assert out['rosbags'] == {} and out['stats'] == {}
+
+
+# ------------------------------------------------------------------------------ core
+
+
+def cfg_for(out, **over):
+    p = {'error_class': 'gbias', 'grade': 'tactical', 'output_dir': str(out), 'seed': 3,
+         'solution_topics': SOL, 'solution_modes': list(ab.SOLUTION_TOPICS)}
+    p.update(over)
+    return an.check_params(p)
+
+
+def scrambled(bag, seed, reference_last=False):
+    """(topic, raw) of every bag message: a random merge of the topics keeping each topic's order."""
+    rng = np.random.default_rng(seed)
+    queues = {t: list(v) for t, v in bag.raw.items()}
+    if reference_last:
+        ref = queues.pop('/reference/odometry')
+    idx = {t: 0 for t in queues}
+    out = []
+    while True:
+        cand = [t for t in queues if idx[t] < len(queues[t])]
+        if not cand:
+            break
+        t = cand[rng.integers(len(cand))]
+        out.append((t, queues[t][idx[t]]))
+        idx[t] += 1
+    if reference_last:
+        out += [('/reference/odometry', r) for r in ref]
+    return out
+
+
+def feed(core, msgs, datum_raw, datum_at=0, every=997):
+    for k, (t, raw) in enumerate(msgs):
+        if k == datum_at:
+            core.on_datum(datum_raw)
+        if t == '/reference/odometry':
+            core.on_reference(raw)
+        else:
+            core.on_solution(SOL.index(t), raw)
+        if k % every == 0:
+            core.compute_pending(100)
+
+
+def accepted(tr):
+    ok = np.isfinite(tr.position).all(1) & np.isfinite(tr.orientation).all(1) & np.isfinite(tr.velocity).all(1)
+    first = np.zeros(len(tr), bool)
+    first[np.unique(tr.stamp_ns, return_index=True)[1]] = True
+    return tr.take(np.flatnonzero(ok & first))
+
+
+def test_core_order_independent_and_equal_to_batch(bag, tmp_path):
+    datum_raw = ab.bag_topic_raw(bag.path, '/datum')[0]
+    docs = []
+    for k, (seed, ref_last, datum_at) in enumerate([(1, False, 0), (2, True, 5000)]):
+        out = tmp_path / f'r{k}'
+        logs = []
+        core = an.AnalyzerCore(cfg_for(out), log=lambda lvl, m: logs.append((lvl, m)))
+        core.open()
+        msgs = scrambled(bag, seed, ref_last)
+        feed(core, msgs, datum_raw, datum_at)
+        summaries = core.finish(True)
+        assert [s['written'] for s in summaries] == [True, True]
+        # rejections: logged with the stamp, counted by reason
+        st_nan = int(bag.stamps[NAN_ROWS[0]])
+        assert ('warning', f'{SOL[0]}: stamp {st_nan} ns: rejected (nonfinite_value): NaN/Inf in '
+                           'position, orientation or velocity') in logs
+        docs.append({m: (out / runs.run_name('tactical', 'gbias', m)) for m in ab.SOLUTION_TOPICS})
+    ref = bag.decoded['/reference/odometry']
+    for mode, topic in ab.SOLUTION_TOPICS.items():
+        a, b = docs[0][mode], docs[1][mode]
+        # arrival order changes nothing: identical arrays, identical ADEV
+        assert (a / 'adev.json').read_text() == (b / 'adev.json').read_text()
+        za, zb = np.load(a / 'solution.npz'), np.load(b / 'solution.npz')
+        for f in runs.FIELDS:
+            np.testing.assert_array_equal(za[f], zb[f])
+        ja, jb = (json.loads((d / 'run.json').read_text()) for d in (a, b))
+        assert ja['counts'] == jb['counts'] and ja['coverage'] == jb['coverage']
+        # equal to the batch on the accepted samples (independent decoding and rule)
+        sol = accepted(bag.decoded[topic])
+        err = ne.compute_errors(sol, ref, DATUM_RAD)
+        grid, n_gap = err.on_grid(200.0)
+        res = A.oadev(grid, 200.0, A.averaging_factors(grid.shape[0]) / 200.0)
+        doc = an.load_adev(a / 'adev.json')
+        np.testing.assert_allclose(doc['adev'], res.adev, rtol=1e-12, atol=0)
+        assert doc['n_gap_rows'] == n_gap
+        np.testing.assert_allclose([ja['rmse'][ch] for ch in ne.CHANNELS], ne.rmse(err.values)[0], rtol=1e-12)
+        c = ja['counts']['solution']
+        want_rej = {'nonfinite_value': 2, 'duplicate_stamp': 1} if mode == 'forward' else {}
+        assert c['rejected_by_reason'] == want_rej and c['received'] == c['processed'] + c['rejected']
+        # the streamed errors (datum late or reference last: all pairs queued, none lost)
+        for d in (a, b):
+            rec = dds.read_mcap_both(d / f'{d.name}.mcap')
+            rows = {}
+            for g, t in enumerate(ERR_TOPICS):
+                for m in rec['mcap'][t][2]:
+                    rows.setdefault(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, {})[g] = \
+                        (m.vector.x, m.vector.y, m.vector.z)
+            assert sorted(rows) == err.stamp_ns.tolist()
+            got = np.array([rows[s][0] + rows[s][1] + rows[s][2] for s in err.stamp_ns.tolist()])
+            np.testing.assert_allclose(got, err.values, rtol=0, atol=1e-12)
+            assert len(rec['mcap']['/datum'][3]) == 1
+
+
+def test_core_reference_none_and_interrupted(bag, tmp_path):
+    datum_raw = ab.bag_topic_raw(bag.path, '/datum')[0]
+    core = an.AnalyzerCore(cfg_for(tmp_path, reference='none', solution_topics=[SOL[1]],
+                                   solution_modes=['smoothed']))
+    core.open()
+    msgs = [(t, r) for t, r in scrambled(bag, 3) if t == SOL[1]][:1234]
+    core.on_datum(datum_raw)
+    for _t, raw in msgs:
+        core.on_solution(0, raw)
+    assert core.compute_pending() == 0
+    [s] = core.finish(False)
+    assert s['written']
+    d = tmp_path / 'tactical-gbias-smoothed'
+    info = runs.load_run(d)
+    assert not info.has_reference and not (d / 'adev.json').exists()
+    meta = info.meta
+    assert meta['complete'] is False and meta['reference_topic'] is None and meta['adev'] is None
+    assert meta['counts']['solution']['received'] == 1234 == len(info.load('solution'))
+    rec = dds.read_mcap_both(d / 'tactical-gbias-smoothed.mcap')
+    assert set(rec['rosbags']) == {SOL[1], '/datum'} and rec['stats'][SOL[1]] == 1234
+    assert rec['mcap'][SOL[1]][3] == [r for _t, r in msgs]
+
+
+def test_core_rejections_and_reference_checks(ts, tmp_path):
+    core = an.AnalyzerCore(cfg_for(tmp_path, solution_topics=['/s'], solution_modes=['forward'],
+                                   datum=list(ab.DATUM_DEG)))
+    core.open()
+    t0 = 10**18
+    ok = lambda k, **kw: ab.odometry_raw(ts, t0 + k * 10_000_000, (k, 0, 0), (0, 0, 0, 1), (1, 0, 0), **kw)  # noqa: E731
+    for k in range(20):
+        core.on_reference(ok(k))
+    core.on_reference(ok(3))                                      # duplicate
+    core.on_reference(ab.odometry_raw(ts, t0 + 99, (math.inf, 0, 0), (0, 0, 0, 1), (0, 0, 0)))
+    core.on_solution(0, b'\x00\x01junk')
+    core.on_solution(0, ok(1, frame_id='odom'))
+    core.on_solution(0, ab.odometry_raw(ts, t0 + 2 * 10_000_000, (0, 0, 0), (0, 0, 0, 0), (0, 0, 0)))
+    for k in range(3, 20):
+        core.on_solution(0, ok(k))
+    [s] = core.finish(True)
+    meta = json.loads((tmp_path / 'tactical-gbias-forward' / 'run.json').read_text())
+    c, cr = meta['counts']['solution'], meta['counts']['reference']
+    assert c['rejected_by_reason'] == {'malformed_message': 1, 'wrong_frame_id': 1, 'invalid_quaternion': 1}
+    assert (c['received'], c['processed'], c['recorded_in_mcap']) == (20, 17, 19)
+    assert cr['rejected_by_reason'] == {'duplicate_stamp': 1, 'nonfinite_value': 1}
+    assert (cr['received'], cr['processed']) == (22, 20)
+    assert meta['rate_hz'] == 100.0 and meta['datum_source'] == 'parameter datum'
+    assert meta['coverage']['matched'] == 17 and meta['coverage']['reference_unmatched'] == 3
+    # a position error of 0 everywhere (the solution is the reference)
+    assert max(abs(v) for v in meta['rmse'].values()) < 1e-9
+    assert s['errors_written'] == 17
+
+
+def test_core_existing_directory(tmp_path):
+    d = tmp_path / 'tactical-gbias-forward'
+    d.mkdir()
+    (d / 'notes.txt').write_text('mine')
+    core = an.AnalyzerCore(cfg_for(tmp_path, solution_topics=['/s'], solution_modes=['forward']))
+    with pytest.raises(an.AnalyzerError, match='exists and is not empty'):
+        core.open()
+    core = an.AnalyzerCore(cfg_for(tmp_path, solution_topics=['/s'], solution_modes=['forward'],
+                                   overwrite=True))
+    with pytest.raises(an.AnalyzerError, match='not a run directory, not overwriting'):
+        core.open()
+    (d / 'notes.txt').unlink()
+    (d / 'run.json').write_text('{}')
+    core.open()                                   # an old run: replaced
+    assert sorted(p.name for p in d.iterdir()) == ['tactical-gbias-forward.mcap']
+    [s] = core.finish(True)
+    assert not s['written'] and 'no valid solution samples' in s['error']
+
+
+def test_check_params():
+    base = {'error_class': 'gbias', 'grade': 'mems'}
+    c = an.check_params(base)
+    assert c['solutions'] == [('/ekf/odometry', 'forward'), ('/ekf/smoothed', 'smoothed')]
+    assert c['reference'] and c['seed'] is None and c['filter_grade'] == 'mems' and c['datum_deg'] is None
+    bad = {
+        'error_class': ({'error_class': ''}, 'parameter error_class is required'),
+        'class': ({'error_class': 'xyz'}, "parameter error_class: 'xyz' is not one of none"),
+        'grade': ({'grade': ' '}, 'parameter grade is required'),
+        'modes': ({'solution_modes': ['forward']}, '2 topic(s) but 1 mode(s)'),
+        'mode': ({'solution_modes': ['forward', 'rts']}, "'rts' is not one of forward, smoothed"),
+        'same': ({'solution_modes': ['forward', 'forward']}, 'two topics with the same mode'),
+        'ref': ({'reference_topic': '/ekf/odometry'}, 'is also a solution topic'),
+        'datum': ({'datum': [91.0, 0.0, 0.0]}, 'not a valid WGS-84 position'),
+        'seed': ({'seed': -5}, 'parameter seed: expected an integer >= 0'),
+        'rate': ({'rate_hz': -1.0}, 'parameter rate_hz: expected a number >= 0'),
+        'comp': ({'compression': 'gz'}, "parameter compression: 'gz' is not one of zstd, lz4, none"),
+        'engine': ({'adev_engine': 'fast'}, "parameter adev_engine: 'fast'"),
+    }
+    for _k, (over, msg) in bad.items():
+        with pytest.raises(an.ConfigError, match=re.escape(msg)):
+            an.check_params({**base, **over})
+
+
+def test_estimate_rate_and_adev_document():
+    assert an.estimate_rate(np.arange(10) * 5_000_000) == 200.0
+    st = np.cumsum(np.tile([3_333_333, 3_333_334, 3_333_333], 100))      # 300 Hz in integer ns
+    assert an.estimate_rate(st) == 300.0
+    assert an.estimate_rate(np.arange(10) * 7_000_000) == pytest.approx(1e9 / 7e6, rel=1e-15)
+    assert an.estimate_rate([5]) is None
+    res = A.AdevResult(np.array([0.005, 0.01]), np.array([[1.0] * 9, [np.nan] * 9]),
+                       np.ones((2, 9), np.int64), np.zeros(9, np.int64), 100, 200.0)
+    doc = an.adev_document(res, 3, {'grid': 'octave'})
+    assert doc['adev']['N'] == [1.0, None] and doc['n_gap_rows'] == 3
+    json.loads(json.dumps(doc), parse_constant=lambda c: pytest.fail(f'non-standard JSON {c}'))
+
+
+def test_config_file_holds_the_defaults():
+    from ruamel.yaml import YAML
+    path = ROOT / 'src' / 'relacc_analyzer' / 'config' / 'analyzer.yaml'
+    p = YAML(typ='safe').load(path.read_text())['/**']['ros__parameters']
+    want = {k: v for k, (v, _d) in an.PARAMS.items() if k != 'datum'}
+    assert p == want
+    assert an.check_params({**p, 'error_class': 'none', 'grade': 'navigation'})['solutions'] == [
+        ('/ekf/odometry', 'forward'), ('/ekf/smoothed', 'smoothed')]
