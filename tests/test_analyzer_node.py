@@ -265,3 +265,23 @@ def test_bad_parameters_and_existing_run(ros2run, ros_env, tmp_path):
     (d / 'run.json').write_text('{}')
     rc, line = _fails(ros2run, ros_env, tmp_path)
     assert rc == 1 and f'{d}: exists and is not empty, not overwriting' in line
+
+
+def test_sigterm_while_waiting_closes_files(ros2run, ros_env, tmp_path):
+    """Nothing arrives; SIGTERM: exit 130, the (empty) MCAP files are complete, no run.json."""
+    wiring = dds.Wiring()
+    p = dds.start_analyzer(ros2run, ros_env, tmp_path, 'progress_period:=0.2', wiring=wiring)
+    w = dds.StderrWatcher(p)
+    assert w.wait_for(lambda s: 'progress:' in s, 60) is not None, w.text(5)
+    p.send_signal(signal.SIGTERM)
+    assert p.wait(30) == 130
+    text = w.text(30)
+    assert 'Traceback' not in text and 'analyzer_node: interrupted' in text
+    assert 'run directory not written: no valid solution samples' in text
+    for mode in ('forward', 'smoothed'):
+        d = tmp_path / runs.run_name('tactical', 'gbias', mode)
+        assert not (d / 'run.json').exists()
+        rec = dds.read_mcap_both(d / f'{d.name}.mcap')
+        assert rec['profile'] == 'ros2' and rec['stats'] == {}
+        assert set(rec['rosbags']) == {wiring.forward if mode == 'forward' else wiring.smoothed,
+                                       wiring.reference, wiring.datum, *ERR_TOPICS}
