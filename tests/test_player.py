@@ -266,3 +266,30 @@ def test_help_and_interrupt(ros2run, ros_env, tmp_path):
     p.send_signal(signal.SIGINT)
     rc, _o, err = finish(p, timeout=30)
     assert rc == 130 and 'Traceback' not in err and 'player_node: interrupted' in err
+
+
+def test_clock_datum_topic_and_params_file(tmp_path, ros2run, ros_env):
+    """clock:=true publishes the bag time on /clock (monotonic, within the data, the last one at
+    most clock_period before the last message); the bag's /datum is announced as is; the
+    package's default params file is accepted."""
+    bag = tmp_path / 'b'
+    truth = synth_bag.make_imu_gnss_bag(bag, n_imu=4000, gnss_every=100, datum=(45.25, 7.5, 300.0))
+    params_file = ROOT / 'src' / 'graft_imu' / 'config' / 'player.yaml'
+    sub = start_sub(ros_env, tmp_path / 'sub', IMU_T, FIX_T, extra=['--clock'])
+    time.sleep(0.5)
+    cmd = list(ros2run) + ['graft_imu', 'player_node', '--ros-args', '--params-file', str(params_file),
+                           '-p', f'bag:={bag}', '-p', 'clock:=true', '-p', 'clock_period:=0.05']
+    player = subprocess.Popen(cmd, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    prc, _o, perr = finish(player)
+    if prc != 0:
+        sub.kill()
+    src, _o, serr = finish(sub)
+    assert prc == 0 and src == 0, perr[-2000:] + serr[-2000:]
+    summary, digests, _ = read_sub(tmp_path / 'sub')
+    check_exact(summary, digests, truth)
+    assert summary['datum'] == dict(summary['datum'], lat=45.25, lon=7.5, h=300.0, stamp_ns=synth_bag.BASE_NS)
+    assert 'from bag topic /datum' in perr
+    clock = np.array(summary['clock'], dtype=np.int64)
+    first, last = synth_bag.BASE_NS, truth['/gnss/fix'][-1][0]   # the /datum message opens the bag
+    assert clock.size >= 2 and np.all(np.diff(clock) > 0)
+    assert clock[0] >= first and clock[-1] <= last and clock[-1] >= last - 50_000_000

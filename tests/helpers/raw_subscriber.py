@@ -6,7 +6,8 @@ Subscribes (raw=True, RELIABLE + KEEP_ALL, EventsExecutor) to every TOPIC, track
 with gnss_ins_ekf.rosio.EosTracker and also takes the latched ``/datum``.  Exits once every topic
 is complete (received == announced count).  Writes to DIR:
 
-- ``summary.json``: per topic count, announced eos count, first/last arrival time and the datum;
+- ``summary.json``: per topic count, announced eos count, first/last arrival time, the datum and
+  (``--clock``) the /clock values received;
 - ``<n>.sha``: the sha256 digests (32 bytes each) of the raw messages of topic n, arrival order;
 - ``<n>.t.npy``: arrival times (time.monotonic_ns) of the messages of topic n.
 
@@ -35,6 +36,7 @@ def main(argv=None):
     ap.add_argument('--pause-after', type=int, default=0,
                     help='stop taking messages for --pause seconds after this many (a slow consumer)')
     ap.add_argument('--pause', type=float, default=0.0)
+    ap.add_argument('--clock', action='store_true', help='also record /clock (list of ns)')
     ap.add_argument('topics', nargs='+', help='TOPIC:pkg/msg/Type')
     a = ap.parse_args(argv)
     out = pathlib.Path(a.out)
@@ -68,6 +70,11 @@ def main(argv=None):
             datum.update(lat=m.latitude, lon=m.longitude, h=m.altitude, frame_id=m.header.frame_id,
                          stamp_ns=rosio.stamp_to_ns(m.header.stamp))
         subs.append(node.create_subscription(NavSatFix, rosio.DATUM_TOPIC, on_datum, rosio.LATCHED_QOS))
+    clock_values = []
+    if a.clock:
+        from rosgraph_msgs.msg import Clock
+        subs.append(node.create_subscription(
+            Clock, '/clock', lambda m: clock_values.append(rosio.stamp_to_ns(m.clock)), rosio.DATA_QOS))
     ex = rosio.make_executor()
     ex.add_node(node)
     t0 = time.monotonic()
@@ -77,7 +84,12 @@ def main(argv=None):
         if tracker.all_complete() and (a.no_datum or datum):
             ok = True
             break
-    summary = {'complete': ok, 'pending': tracker.pending(), 'datum': datum, 'topics': {}}
+    if a.clock:   # the last /clock may arrive just after the data's eos
+        t1 = time.monotonic()
+        while time.monotonic() - t1 < 1.0:
+            ex.spin_once(timeout_sec=0.1)
+    summary = {'complete': ok, 'pending': tracker.pending(), 'datum': datum, 'topics': {},
+               'clock': clock_values}
     for k, (name, buf) in enumerate(sorted(data.items())):
         (out / f'{k}.sha').write_bytes(b''.join(hashlib.sha256(m).digest() for m in buf))
         np.save(out / f'{k}.t.npy', np.asarray(times[name], dtype=np.int64))

@@ -68,13 +68,19 @@ def fix_message(typestore, t_ns, k, lat0=30.5, lon0=114.3, h0=20.0):
 
 def make_imu_gnss_bag(path, storage='mcap', n_imu=200_000, gnss_every=200, imu_hz=200.0, seed=7,
                       imu_topic='/imu/reference', gnss_topic='/gnss/fix', compression=None,
-                      backwards_at=None):
-    """Write the bag; ``backwards_at=i`` makes IMU header stamp i go back by 1 ms (log time kept)."""
+                      backwards_at=None, datum=None):
+    """Write the bag; ``backwards_at=i`` makes IMU header stamp i go back by 1 ms (log time kept);
+    ``datum=(lat, lon, h)`` adds one latched ``/datum`` NavSatFix at the bag start."""
     truth = {imu_topic: [], gnss_topic: []}
     with BagWriter(path, storage=storage, compression=compression) as w:
         w.add_topic(imu_topic, IMU)
         w.add_topic(gnss_topic, NAVSATFIX)
         ts = w.typestore
+        if datum is not None:
+            w.add_topic('/datum', NAVSATFIX, qos='latched')
+            w.write('/datum', BASE_NS, {'header': {'stamp': BASE_NS, 'frame_id': 'map'},
+                                        'latitude': datum[0], 'longitude': datum[1],
+                                        'altitude': datum[2]})
         dt_ns = round(1e9 / imu_hz)
         for i, (t, raw, _g, _a) in enumerate(imu_messages(ts, n_imu, imu_hz, seed)):
             if backwards_at is not None and i == backwards_at:

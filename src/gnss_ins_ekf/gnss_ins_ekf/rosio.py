@@ -27,6 +27,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import rclpy
 from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy_impl
 from rclpy.qos import (
     DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data,
@@ -449,7 +450,7 @@ def run_node(name: str, body: Callable[[], int | None], args: Sequence[str] | No
     except NodeError as err:
         print(f'{name}: error: {err}', file=sys.stderr)
         code = err.code
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+    except (KeyboardInterrupt, ExternalShutdownException):
         print(f'{name}: interrupted', file=sys.stderr)
         code = 130
     except Exception as err:
@@ -470,16 +471,20 @@ def run_node(name: str, body: Callable[[], int | None], args: Sequence[str] | No
     return code
 
 
-def make_executor():
+def make_executor(context=None):
     """The fast executor for lossless high-rate topics (``rclpy.experimental.EventsExecutor``)."""
     from rclpy.experimental import EventsExecutor
-    return EventsExecutor()
+    return EventsExecutor(context=context)
 
 
 def spin_until(node, done: Callable[[], bool], executor=None, timeout_s: float | None = None,
                period_s: float = 0.2, on_tick: Callable[[], None] | None = None) -> bool:
-    """Spin ``node`` until ``done()``; ``on_tick`` runs between spins.  Returns done()."""
-    ex = executor or make_executor()
+    """Spin ``node`` until ``done()``; ``on_tick`` runs between spins.  Returns done().
+
+    Without ``executor`` an EventsExecutor is made for the node's context (and removed after);
+    a given ``executor`` must already have the node added.
+    """
+    ex = executor or make_executor(node.context)
     if executor is None:
         ex.add_node(node)
     t0 = time.monotonic()

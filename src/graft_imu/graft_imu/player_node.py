@@ -422,6 +422,8 @@ def _run(node, log, rosio, reader: BagReader, p: dict) -> int:
     from rclpy.duration import Duration
     d = Duration(seconds=-1) if ack_timeout is None else Duration(nanoseconds=int(ack_timeout * 1e9))
     ok = datum_pub.wait_for_all_acked(d) and ok
+    if clock_pub is not None:
+        ok = clock_pub.wait_for_all_acked(d) and ok
     t_all = time.monotonic() - t_start
     counts = rosio.Counts()
     for bag_topic, sp in by_bag_topic.items():
