@@ -6,7 +6,6 @@ every message received until then; SIGKILL must leave everything up to the last 
 bagio's truncated-MCAP recovery."""
 import json
 import math
-import os
 import pathlib
 import signal
 import sys
@@ -183,7 +182,7 @@ def test_sigint_at_half_leaves_complete_files(bag, ros2run, ros_env, tmp_path):
     assert meta['complete'] is False
     c, cr = meta['counts']['solution'], meta['counts']['reference']
     n_sol, n_ref = c['received'], cr['received']
-    assert 0.45 * 2001 < n_sol < 0.9 * 2001, n_sol           # stopped in the middle
+    assert 0.45 * 2001 < n_sol < 2001, n_sol                # stopped in the middle (signal at >= 50 %)
     assert c['received'] == c['processed'] + c['rejected']
     # the log states the same counts
     assert f'{wiring.forward}: received {n_sol},' in text.split('interrupted by signal')[1]

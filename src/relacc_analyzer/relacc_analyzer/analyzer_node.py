@@ -443,8 +443,9 @@ class AnalyzerCore:
     """Everything of the node but ROS: feed it raw CDR messages, call :meth:`compute_pending`,
     :meth:`flush` periodically and :meth:`finish` once.
 
-    ``cfg`` from :func:`check_params`; ``topics`` optionally maps the configured topic names to the
-    resolved ones (remapping) used in the recordings and counts.
+    ``cfg`` from :func:`check_params`; ``resolved`` optionally maps the configured topic names
+    (including ``/datum``) to the resolved ones (after remapping) used in the recordings and counts;
+    ``log(level, message)`` with level info | warning | error receives the log lines.
     """
 
     def __init__(self, cfg: dict, resolved: dict[str, str] | None = None, log=None):
