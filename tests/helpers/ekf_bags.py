@@ -77,6 +77,7 @@ def decode_bag(path, window=None):
     for k in ('gyro', 'acc', 'gnss'):
         out[k] = np.array(out[k], dtype=np.float64).reshape(-1, 3)
     out['gnss_cov'] = np.array(out['gnss_cov']).reshape(-1, 3, 3)
+    out['gnss_type'] = np.array(out['gnss_type'], dtype=np.int64)
     return out
 
 
@@ -91,6 +92,11 @@ def batch(d, imu_model, config, smooth=True):
     prev = np.full(len(ns), -1, np.int64)
     prev[idx[1:]] = ns[idx[:-1]]
     dt = np.where(prev >= 0, (ns - prev) / 1e9, 1.0 / config.imu_rate)
+    rns = d['ref'][0]
+    after = idx[ns[idx] >= rns]
+    if len(after) and ns[after[0]] > rns:
+        # the initial state is older than the first sample it accepts: that interval starts there
+        dt[after[0]] = (ns[after[0]] - rns) / 1e9
     # FLU mean rates -> FRD increments: (x, -y, -z) * dt
     sgn = np.array([1.0, -1.0, -1.0])
     dth = d['gyro'] * sgn * dt[:, None]

@@ -52,8 +52,8 @@
     # at which their course gives the heading
     heading_min_speed: 3.0
     # auto_level initial sigmas: velocity [m/s]; roll, pitch, yaw [deg]
-    auto_vel_std: 0.2
-    auto_att_std_deg: [1.0, 1.0, 5.0]
+    auto_vel_std: 0.5
+    auto_att_std_deg: [1.0, 1.0, 2.0]
     # ---- frames -----------------------------------------------------------------------------------
     # origin [lat_deg, lon_deg, h_m] of map when nobody publishes /datum ([] = the first valid fix)
     datum: []

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import itertools
 import json
 import logging
 import math
@@ -117,8 +118,8 @@ PARAMS: dict[str, tuple[Any, str]] = {
     'init_rpy_ned_deg': ([0.0, 0.0, 0.0], 'initial roll, pitch, yaw [deg], FRD w.r.t. NED'),
     'level_duration': (1.0, 'IMU data averaged for levelling [s] (auto_level)'),
     'heading_min_speed': (3.0, 'GNSS speed that gives the heading [m/s] (auto_level)'),
-    'auto_vel_std': (0.2, 'initial velocity sigma [m/s] (auto_level)'),
-    'auto_att_std_deg': ([1.0, 1.0, 5.0], 'initial roll, pitch, yaw sigma [deg] (auto_level)'),
+    'auto_vel_std': (0.5, 'initial velocity sigma [m/s] (auto_level)'),
+    'auto_att_std_deg': ([1.0, 1.0, 2.0], 'initial roll, pitch, yaw sigma [deg] (auto_level)'),
     'datum': ([], '[lat_deg, lon_deg, h_m] when nobody publishes /datum (else the first fix)'),
     'child_frame_id': ('', "body frame of the outputs ('' = the IMU frame_id)"),
     'map_frame': ('map', 'frame of the output pose'),
@@ -387,8 +388,8 @@ class Initialiser:
     """
 
     def __init__(self, mode, config: EkfConfig, position=None, v_ned=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0),
-                 level_duration=1.0, heading_min_speed=3.0, auto_vel_std=0.2,
-                 auto_att_std=(math.radians(1.0), math.radians(1.0), math.radians(5.0))):
+                 level_duration=1.0, heading_min_speed=3.0, auto_vel_std=0.5,
+                 auto_att_std=(math.radians(1.0), math.radians(1.0), math.radians(2.0))):
         if mode not in ('reference', 'parameters', 'auto_level'):
             raise ConfigError(f'parameter init: unknown mode {mode!r}: valid values are {", ".join(INIT_MODES)}')
         self.mode = mode
@@ -403,6 +404,8 @@ class Initialiser:
         self.description = ''
         self.info = {}
         self.warnings = []
+        self._level = None               # (roll, pitch, first stamp, yaw of the orientation field or None)
+        self._scan = 0                   # fixes examined for the course
 
     # each returns (InitialState with t in ns (int) in field t, or None to wait)
     def from_reference(self, ref, datum):
@@ -435,41 +438,48 @@ class Initialiser:
                 return tuple(map(float, np.sqrt(d)))
         return tuple(self.config.gnss_sigma_ned)
 
-    def auto_level(self, imu, fixes, imu_done, gnss_done):
-        """``imu``: ImuSample sequence from the first sample on; ``fixes``: Fix sequence (stamp
-        order).  Returns (ns, InitialState) or None (wait for more data); raises StreamError when
-        the ended input cannot give an initial state."""
-        if not imu:
-            return None
+    def _levelling(self, imu, imu_done):
+        """Roll, pitch from the first ``level_duration`` s of IMU data (computed once)."""
         t0 = imu[0].ns
         t_end = t0 + round(self.level_duration * NS)
-        win = [s for s in imu if s.ns <= t_end]
         if imu[-1].ns <= t_end and not imu_done:
             return None
-        acc = np.array([s.acc for s in win if all(map(math.isfinite, s.acc))], dtype=np.float64)
-        gyr = np.array([s.gyro for s in win if all(map(math.isfinite, s.gyro))], dtype=np.float64)
+        win = list(itertools.takewhile(lambda s: s.ns <= t_end, imu))
+        acc = np.array([s.acc for s in win if all(map(math.isfinite, s.acc))], dtype=np.float64).reshape(-1, 3)
+        gyr = np.array([s.gyro for s in win if all(map(math.isfinite, s.gyro))], dtype=np.float64).reshape(-1, 3)
         if acc.shape[0] == 0:
-            raise StreamError('auto_level: no finite IMU sample in the levelling window')
-        f = frames.flu_to_frd(acc.mean(axis=0))
-        roll, pitch = level(f)
-        g_norm = np.linalg.norm(acc, axis=1)
-        moving = (float(np.ptp(g_norm)) > 0.5 or (gyr.shape[0] and float(np.max(np.linalg.norm(gyr, axis=1)))
-                                                   > math.radians(2.0)))
-        if moving:
-            self.warnings.append(f'auto_level: the IMU does not look static during the first '
-                                 f'{self.level_duration:g} s (specific force spread {np.ptp(g_norm):.3f} '
-                                 f'm/s^2); roll/pitch may be off')
-        self.info = {'roll_deg': math.degrees(roll), 'pitch_deg': math.degrees(pitch),
-                     'level_samples': int(acc.shape[0])}
+            raise StreamError(f'init auto_level: no finite IMU sample in the first {self.level_duration:g} s')
+        roll, pitch = level(frames.flu_to_frd(acc.mean(axis=0)))
+        f_std = float(np.std(np.linalg.norm(acc, axis=1)))
+        w_mean = float(np.linalg.norm(gyr.mean(axis=0))) if gyr.shape[0] else 0.0
+        if f_std > 0.3 or w_mean > math.radians(3.0):
+            self.warnings.append(f'init auto_level: the IMU does not look static in the first '
+                                 f'{self.level_duration:g} s (specific force std {f_std:.3f} m/s^2, mean '
+                                 f'rate {math.degrees(w_mean):.2f} deg/s): roll/pitch may be off')
         s0 = imu[0]
         qn = math.sqrt(sum(x * x for x in s0.q_xyzw))
         has_q = s0.q_cov0 != -1.0 and all(map(math.isfinite, s0.q_xyzw)) and abs(qn - 1.0) < 1e-3
+        yaw = float(att.quat_to_euler(frames.ros_to_q_nb(np.asarray(s0.q_xyzw, float)))[2]) if has_q else None
+        self.info = {'roll_deg': math.degrees(roll), 'pitch_deg': math.degrees(pitch),
+                     'level_samples': int(acc.shape[0]), 'specific_force_std': f_std}
+        return roll, pitch, t0, yaw
+
+    def auto_level(self, imu, fixes, imu_done, gnss_done):
+        """``imu``: ImuSample sequence from the first sample on; ``fixes``: valid Fix sequence in
+        arrival order.  Returns (ns, InitialState) or None (wait for more data); raises StreamError
+        when the ended input cannot give an initial state."""
+        if self._level is None:
+            if not imu:
+                return None
+            self._level = self._levelling(imu, imu_done)
+            if self._level is None:
+                return None
+        roll, pitch, t0, yaw = self._level
         vs = self.auto_vel_std
-        if has_q:
-            yaw = float(att.quat_to_euler(frames.ros_to_q_nb(np.asarray(s0.q_xyzw, float)))[2])
+        if yaw is not None:
             if not fixes:
                 if gnss_done:
-                    raise StreamError('auto_level: no GNSS fix for the initial position')
+                    raise StreamError('init auto_level: no GNSS fix for the initial position')
                 return None
             q = att.euler_to_quat(np.array([roll, pitch, yaw]))
             lat, lon, h = self._imu_position(fixes[0], q)
@@ -480,28 +490,35 @@ class Initialiser:
             return t0, InitialState(lat, lon, h, (0.0, 0.0, 0.0), tuple(map(float, q)),
                                     pos_std=self._pos_std(fixes[0]), vel_std=(vs, vs, vs),
                                     att_std=self.auto_att_std)
-        for a, b in zip(fixes, fixes[1:]):
+        while self._scan + 1 < len(fixes):
+            a, b = fixes[self._scan], fixes[self._scan + 1]
+            self._scan += 1
             dt = (b.ns - a.ns) / NS
             if not (0.0 < dt <= 5.0):
                 continue
-            d = earth.geodetic_to_ned(b.lat, b.lon, b.h, a.lat, a.lon, a.h)
-            v = d / dt
+            v = earth.geodetic_to_ned(b.lat, b.lon, b.h, a.lat, a.lon, a.h) / dt
             speed = math.hypot(v[0], v[1])
-            if speed >= self.heading_min_speed:
-                yaw = math.atan2(v[1], v[0])
-                q = att.euler_to_quat(np.array([roll, pitch, yaw]))
-                lat, lon, h = self._imu_position(b, q)
-                self.info.update(heading='gnss_course', yaw_deg=math.degrees(yaw), speed=speed,
-                                 fix_ns=b.ns)
-                self.description = (f'auto_level: levelled over {self.level_duration:g} s, heading from '
-                                    f'the GNSS course at {speed:.1f} m/s between the fixes at {a.ns} and '
-                                    f'{b.ns} ns, at the later fix')
-                return b.ns, InitialState(lat, lon, h, tuple(map(float, v)), tuple(map(float, q)),
-                                          pos_std=self._pos_std(b), vel_std=(vs, vs, vs),
-                                          att_std=self.auto_att_std)
+            if speed < self.heading_min_speed:
+                continue
+            yaw = math.atan2(v[1], v[0])     # course of the chord (less noisy than the 3-point form)
+            if self._scan >= 2:
+                # velocity at the later fix from three equally spaced fixes: second-order backward
+                # difference, exact for a constant acceleration (the chord's mean lags by dt / 2)
+                z = fixes[self._scan - 2]
+                if abs((a.ns - z.ns) - (b.ns - a.ns)) <= 1e-3 * (b.ns - a.ns):
+                    dz = earth.geodetic_to_ned(z.lat, z.lon, z.h, a.lat, a.lon, a.h)
+                    v = (3.0 * v * dt + dz) / (2.0 * dt)
+            q = att.euler_to_quat(np.array([roll, pitch, yaw]))
+            lat, lon, h = self._imu_position(b, q)
+            self.info.update(heading='gnss_course', yaw_deg=math.degrees(yaw), speed=speed, fix_ns=b.ns)
+            self.description = (f'auto_level: levelled over {self.level_duration:g} s, heading from the '
+                                f'GNSS course at {speed:.1f} m/s between the fixes at {a.ns} and {b.ns} ns, '
+                                f'at the later fix')
+            return b.ns, InitialState(lat, lon, h, tuple(map(float, v)), tuple(map(float, q)),
+                                      pos_std=self._pos_std(b), vel_std=(vs, vs, vs), att_std=self.auto_att_std)
         if gnss_done and imu_done:
-            raise StreamError(f'auto_level: the IMU has no orientation and the GNSS never reached '
-                              f'{self.heading_min_speed:g} m/s: no heading for the initial state')
+            raise StreamError(f'init auto_level: the IMU has no orientation and the GNSS speed never reached '
+                              f'heading_min_speed = {self.heading_min_speed:g} m/s: no heading')
         return None
 
 
@@ -540,7 +557,6 @@ class EkfStream:
         self.init_t_ns = None            # explicit initial time (reference, auto_level), else None
         self.init_state = None
         self.imu_q: collections.deque = collections.deque()
-        self.imu_hist = []               # samples kept for auto_level until initialised
         self.fixes_pending = []          # fixes received before the filter exists
         self.fixes_seen = []             # for auto_level (valid fixes, arrival order)
         self.gnss_wm = -1                # newest fix stamp received
@@ -601,8 +617,6 @@ class EkfStream:
         if s.ns > self.imu_newest:
             self.imu_newest = s.ns
         self.imu_q.append(s)
-        if self.filter is None and (self.init is None or self.init.mode == 'auto_level'):
-            self.imu_hist.append(s)
 
     def on_gnss(self, ns, lat_deg, lon_deg, h, cov_enu, cov_type, status):
         self.n_gnss += 1
@@ -678,10 +692,12 @@ class EkfStream:
             ns, st = ini.from_parameters(self.imu_q[0].ns if self.imu_q else self.base_ns)
             st = dataclasses.replace(st, t=None)
         else:
-            r = ini.auto_level(self.imu_hist, self.fixes_seen, self.imu_done, self.gnss_done)
-            for w in ini.warnings:
-                self.log.warning(w)
-            ini.warnings.clear()
+            try:
+                r = ini.auto_level(self.imu_q, self.fixes_seen, self.imu_done, self.gnss_done)
+            finally:
+                for w in ini.warnings:
+                    self.log.warning(w)
+                ini.warnings.clear()
             if r is None:
                 return False
             ns, st = r
@@ -691,7 +707,6 @@ class EkfStream:
         self.init_ns = ns
         self.init_state = st
         self.filter = GnssInsEkf(self.imu_model, st, self.config)
-        self.imu_hist = []
         self.fixes_seen = []
         for fx in self.fixes_pending:
             self._add_fix(fx)
