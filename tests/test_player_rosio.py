@@ -10,6 +10,7 @@ import textwrap
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
+import rclpy.parameter  # noqa: E402
 from gnss_ins_ekf import rosio  # noqa: E402
 
 
@@ -100,8 +101,27 @@ def test_wait_for_subscribers_times_out_naming_topics(private_node):
 
 
 def test_declare_parameters(private_node):
-    p = rosio.declare_parameters(private_node, {'a': (1.5, 'x'), 'b': ('s', 'y'), 'c': (None, 'dyn')})
+    node = private_node
+    p = rosio.declare_parameters(node, {'a': (1.5, 'x'), 'b': ('s', 'y'), 'c': (None, 'dyn')})
     assert p == {'a': 1.5, 'b': 's', 'c': None}
+
+
+def test_declare_parameters_overrides_and_type_errors():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=random.SystemRandom().randint(1, 100))
+    try:
+        node = rclpy.create_node('p', context=ctx, parameter_overrides=[
+            rclpy.parameter.Parameter('rate', value=2), rclpy.parameter.Parameter('datum', value=[1.0, 2.0, 3.0]),
+            rclpy.parameter.Parameter('n', value='x'), rclpy.parameter.Parameter('f', value='fast')])
+        p = rosio.declare_parameters(node, {'rate': (0.0, ''), 'datum': (None, '')})
+        assert p == {'rate': 2.0, 'datum': [1.0, 2.0, 3.0]} and isinstance(p['rate'], float)
+        with pytest.raises(rosio.NodeError, match='parameter n:'):
+            rosio.declare_parameters(node, {'n': (1, '')})
+        with pytest.raises(rosio.NodeError, match="parameter f: expected a number, got 'fast'"):
+            rosio.declare_parameters(node, {'f': (1.0, '')})
+        node.destroy_node()
+    finally:
+        ctx.try_shutdown()
 
 
 RUN_NODE_SCRIPT = textwrap.dedent('''

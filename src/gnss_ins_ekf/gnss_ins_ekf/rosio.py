@@ -506,23 +506,26 @@ def declare_parameters(node, spec: dict[str, tuple[Any, str]]) -> dict[str, Any]
     """Declare parameters ``{name: (default, description)}`` and return their values.
 
     A default of ``None`` declares a dynamically typed parameter (read as whatever was given,
-    ``None`` when unset).  Errors in given values raise NodeError naming the parameter.
+    ``None`` when unset).  A float parameter also accepts an integer (``-p rate:=1``).  Values of
+    the wrong type raise NodeError naming the parameter.
     """
     from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.exceptions import InvalidParameterTypeException, ParameterUninitializedException
     out = {}
     for pname, (default, desc) in spec.items():
+        is_float = isinstance(default, float)
+        dynamic = default is None or is_float
         try:
-            if default is None:
-                node.declare_parameter(pname, None,
-                                       ParameterDescriptor(description=desc, dynamic_typing=True))
-                value = node.get_parameter(pname).value
-            else:
-                node.declare_parameter(pname, default, ParameterDescriptor(description=desc))
-                value = node.get_parameter(pname).value
+            node.declare_parameter(pname, default,
+                                   ParameterDescriptor(description=desc, dynamic_typing=dynamic))
+            value = node.get_parameter(pname).value
         except InvalidParameterTypeException as err:
             raise NodeError(f'parameter {pname}: {" ".join(str(err).split())}') from None
         except ParameterUninitializedException:
             value = None
+        if is_float:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise NodeError(f'parameter {pname}: expected a number, got {value!r}')
+            value = float(value)
         out[pname] = value
     return out

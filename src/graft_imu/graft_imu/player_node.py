@@ -404,8 +404,9 @@ def _run(node, log, rosio, reader: BagReader, p: dict) -> int:
                              f'{(sent - last_sent) / (now - last_t):.0f} msg/s, '
                              f'bag time {(t - first_ns) * 1e-9:.1f} s')
                     last_sent, last_t, next_log = sent, now, now + period
-    except KeyboardInterrupt:
-        log.warning(f'interrupted after {sent}/{total} messages: no end-of-stream marker sent')
+    except BaseException as err:
+        if isinstance(err, KeyboardInterrupt) or not node.context.ok():   # Ctrl-C / SIGTERM
+            log.warning(f'interrupted after {sent}/{total} messages: no end-of-stream marker sent')
         raise
     t_pub = time.monotonic() - t_start
 
