@@ -28,11 +28,15 @@ TIMEOUT = 150
 @pytest.fixture(scope='module')
 def big_bags(tmp_path_factory):
     """200,000 Imu + 1,000 NavSatFix, in MCAP and sqlite3 (same content, same truth)."""
+    from graft_imu.bagio import BagReader, BagWriter
     d = tmp_path_factory.mktemp('big')
     truth = synth_bag.make_imu_gnss_bag(d / 'mcap', 'mcap')
-    truth2 = synth_bag.make_imu_gnss_bag(d / 'sqlite3', 'sqlite3')
-    assert truth == truth2
     assert len(truth['/imu/reference']) == 200_000 and len(truth['/gnss/fix']) == 1000
+    with BagReader(d / 'mcap') as r, BagWriter(d / 'sqlite3', storage='sqlite3') as w:   # raw copy
+        for topic, info in r.topics.items():
+            w.add_topic(topic, info.msgtype)
+        for topic, _mt, t, raw in r.messages():
+            w.write(topic, t, raw)
     return d, truth
 
 

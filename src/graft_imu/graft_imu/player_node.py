@@ -397,7 +397,7 @@ def _run(node, log, rosio, reader: BagReader, p: dict) -> int:
                 next_clock = t + clock_ns
             by_bag_topic[topic].publish(raw)
             sent += 1
-            if not sent & 255:
+            if rate > 0 or not sent & 255:
                 now = time.monotonic()
                 if now >= next_log:
                     log.info(f'{sent}/{total} ({100.0 * sent / total:.1f} %), '
