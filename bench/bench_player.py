@@ -9,7 +9,6 @@
    subscriber's arrival clock, and whether delivery was lossless and byte-identical (sha256).
 """
 import argparse
-import hashlib
 import json
 import os
 import pathlib

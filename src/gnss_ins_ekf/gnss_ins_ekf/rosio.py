@@ -139,8 +139,10 @@ class StreamPublisher:
         self.min_subscribers = int(min_subscribers)
         self.count = 0
         self.blocked = 0          # writes that timed out (history full) and were retried
-        self._eos = None
         self.finished = False
+        from std_msgs.msg import UInt64
+        # created now, so that consumers' eos subscriptions match while the data flows
+        self._eos = node.create_publisher(UInt64, eos_topic(self.topic), LATCHED_QOS)
 
     def publish(self, msg) -> None:
         try:
@@ -178,25 +180,20 @@ class StreamPublisher:
     def subscription_count(self) -> int:
         return self.pub.get_subscription_count()
 
-    def _eos_pub(self):
-        if self._eos is None:
-            from std_msgs.msg import UInt64
-            self._eos = self.node.create_publisher(UInt64, eos_topic(self.topic), LATCHED_QOS)
-        return self._eos
+    def eos_subscription_count(self) -> int:
+        return self._eos.get_subscription_count()
 
     def announce_end(self) -> None:
         """Publish the end-of-stream marker (count sent so far); latched for late joiners."""
         from std_msgs.msg import UInt64
-        self._eos_pub().publish(UInt64(data=self.count))
+        self._eos.publish(UInt64(data=self.count))
         self.finished = True
 
     def wait_acked(self, timeout_s: float | None = None) -> bool:
         """Wait for all acknowledgements of data and eos (``None`` = forever)."""
         d = Duration(seconds=-1) if timeout_s is None else Duration(nanoseconds=int(timeout_s * 1e9))
         ok = self.pub.wait_for_all_acked(d)
-        if self._eos is not None:
-            ok = self._eos.wait_for_all_acked(d) and ok
-        return ok
+        return self._eos.wait_for_all_acked(d) and ok
 
     def finish(self, timeout_s: float | None = None) -> bool:
         self.announce_end()

@@ -330,7 +330,10 @@ def _run(node, log, rosio, reader: BagReader, p: dict) -> int:
              f'{((plan.last_ns - plan.first_ns) * 1e-9):.3f} s of bag time '
              f'(checked in {time.monotonic() - t_plan:.2f} s)')
     for note in plan.notes:
-        log.warning(note) if 'truncated' in note else log.info(note)
+        if 'truncated' in note:
+            log.warning(note)
+        else:
+            log.info(note)
     for topic, k, back in plan.backwards[:10]:
         log.warning(f'topic {topic}: header stamp goes backwards at index {k} by {back:.9f} s')
     if len(plan.backwards) > 10:
@@ -346,7 +349,6 @@ def _run(node, log, rosio, reader: BagReader, p: dict) -> int:
         own = p[f'min_subscribers_{role}']
         need = (own if own >= 0 else p['min_subscribers']) if n else 0
         sp = rosio.StreamPublisher(node, rosio.message_class(msgtype), out_topic, rosio.DATA_QOS, need)
-        sp._eos_pub()                              # create early so eos subscriptions match early
         streams[role] = sp
         if bag_topic:
             by_bag_topic[bag_topic] = sp
@@ -413,7 +415,7 @@ def _run(node, log, rosio, reader: BagReader, p: dict) -> int:
     # end of stream: let eos subscriptions match, announce, wait for every acknowledgement
     deadline = time.monotonic() + max(float(p['eos_wait']), 0.0)
     while time.monotonic() < deadline and any(
-            sp._eos.get_subscription_count() < sp.subscription_count() for sp in streams.values()):
+            sp.eos_subscription_count() < sp.subscription_count() for sp in streams.values()):
         time.sleep(0.02)
     for sp in streams.values():
         if not sp.finished:
