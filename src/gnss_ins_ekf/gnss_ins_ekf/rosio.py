@@ -157,20 +157,18 @@ class StreamPublisher:
         Fast DDS gives up a blocked write after its max_blocking_time (100 ms) and rmw reports
         "cannot publish data"; the sample was not written, so writing it again is lossless and
         does not duplicate.  Keeps trying while the context is valid (a slow or CPU-starved
-        subscriber throttles the publisher, as KEEP_ALL intends); logs every 10 s while blocked.
+        subscriber throttles the publisher, as KEEP_ALL intends); warns on the 1st, 10th, 100th
+        and every 1000th blocked write.
         """
-        t0 = time.monotonic()
-        next_log = t0 + 10.0
         while True:
             if 'cannot publish data' not in str(err) or not self.node.context.ok():
                 raise err
             self.blocked += 1
-            now = time.monotonic()
-            if now >= next_log:
+            n = self.blocked
+            if n in (1, 10, 100) or not n % 1000:
                 self.node.get_logger().warning(
-                    f'{self.topic}: publishing blocked for {now - t0:.0f} s: subscribers do not '
-                    f'acknowledge ({self.subscription_count()} matched)')
-                next_log = now + 10.0
+                    f'{self.topic}: subscriber stalled (write blocked > DDS max_blocking_time, {n} '
+                    f'time(s) so far, {self.subscription_count()} matched); retrying, nothing is dropped')
             try:
                 self.pub.publish(msg)
                 return
