@@ -25,9 +25,13 @@ correlation_time: 0.0
 jobs: 0
 domains: [120, 230]
 results_dir: results
-# Hang detector per chain [s] (0 = 600 s + 3 x the bag duration); the experiment stops when a
-# chain exceeds it.  stop_grace: seconds given to interrupted nodes before SIGKILL.
+# Hang detectors (they only make a stuck run fail loudly; no result depends on them).
+# run_timeout [s]: a chain must finish within it (0 = 600 s + 3 x the bag duration).
+# finish_timeout [s]: a node must finish within it once the producers of its inputs have all
+# exited 0 (0 = 120 s + 0.1 x the bag duration).  stop_grace: seconds given to interrupted nodes
+# before SIGKILL.
 run_timeout: 0.0
+finish_timeout: 0.0
 stop_grace: 3.0
 
 # player_node: rate 0 = as fast as lossless; window start/end [s from the first message, end 0 =
@@ -53,11 +57,12 @@ graft:
 ekf:
   lever_arm: [0.136, -0.301, -0.184]
 
-# analyzer_node: reference auto = record the bag's reference topic too when it has one (errors
-# against it in the MCAP files); none = record the solutions only (faster).  The report's errors
-# are always against the smoothed clean run (the paper's definition).
+# analyzer_node: reference none = record the solutions only (default: fewer messages); auto = also
+# the bag's reference topic when it has one (errors against it in the MCAP files and adev.json);
+# bag = require it.  The report's errors are always against the smoothed clean run (the paper's
+# definition), whatever this setting.
 analyzer:
-  reference: auto
+  reference: none
   compression: zstd
   adev_engine: numba
 

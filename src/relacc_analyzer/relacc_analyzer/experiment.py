@@ -80,6 +80,9 @@ NODES = ('player', 'graft', 'ekf', 'analyzer')
 EXECUTABLES = {'player': ('graft_imu', 'player_node'), 'graft': ('graft_imu', 'graft_node'),
                'ekf': ('gnss_ins_ekf', 'ekf_node'), 'analyzer': ('relacc_analyzer', 'analyzer_node')}
 START_ORDER = ('analyzer', 'ekf', 'graft', 'player')     # consumers first; the player waits anyway
+#: the producers of each node's inputs: once they have all exited 0, the node must finish within
+#: finish_timeout (it only drains what DDS already delivered to it)
+UPSTREAM = {'graft': ('player',), 'ekf': ('graft', 'player'), 'analyzer': ('ekf', 'player')}
 TOPIC_IMU_IN, TOPIC_IMU_OUT, TOPIC_FIX = '/imu/reference', '/imu/grafted', '/gnss/fix'
 TOPIC_REF, TOPIC_FWD, TOPIC_SMOOTH = '/reference/odometry', '/ekf/odometry', '/ekf/smoothed'
 TAIL_LINES = 15
@@ -97,12 +100,13 @@ DEFAULTS = {
     'results_dir': 'results',
     'domains': [120, 230],
     'run_timeout': 0.0,
+    'finish_timeout': 0.0,
     'stop_grace': 3.0,
     'player': {'rate': 0.0, 'start': 0.0, 'end': 0.0, 'imu_topic': '', 'gnss_topic': '',
                'reference_topic': ''},
     'graft': {'nominal_rate': 0.0},
-    'ekf': {},
-    'analyzer': {'reference': 'auto', 'compression': 'zstd', 'adev_engine': 'numba'},
+    'ekf': {'lever_arm': [0.136, -0.301, -0.184]},
+    'analyzer': {'reference': 'none', 'compression': 'zstd', 'adev_engine': 'numba'},
     'report': {'band': [0.005, 1.0], 'grid': 'octave', 'engine': 'numba', 'figures': True},
 }
 SEED_POLICIES = ('common', 'per_grade')
@@ -118,6 +122,9 @@ class ChainFailure(Exception):
     def __init__(self, chain, node, message, tail=''):
         super().__init__(message)
         self.chain, self.node, self.tail = chain, node, tail
+
+    def __reduce__(self):          # picklable (batch worker processes)
+        return (ChainFailure, (self.chain, self.node, str(self), self.tail))
 
 
 def say(msg):
@@ -142,7 +149,7 @@ def _merge(base, over, where):
     for k, v in (over or {}).items():
         if k not in base:
             raise ExperimentError(f'{where}: unknown key {k!r} (valid: {", ".join(sorted(base))})')
-        if isinstance(base[k], dict) and k not in ('ekf',):
+        if isinstance(base[k], dict):
             if not isinstance(v, dict):
                 raise ExperimentError(f'{where}: {k} must be a mapping, got {v!r}')
             sub = dict(base[k])
@@ -208,7 +215,7 @@ def validate_config(cfg, where):
     if not (isinstance(d, list) and len(d) == 2 and all(isinstance(x, int) for x in d)
             and 0 <= d[0] <= d[1] <= 232):
         bad(f'domains must be [first, last] ROS_DOMAIN_IDs within 0-232, got {d!r}')
-    for k in ('run_timeout', 'stop_grace', 'correlation_time'):
+    for k in ('run_timeout', 'finish_timeout', 'stop_grace', 'correlation_time'):
         v = cfg[k]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v >= 0):
             bad(f'{k} must be a number >= 0, got {v!r}')
@@ -522,8 +529,9 @@ class NodeProc:
 class ChainRun:
     """The four processes of one chain."""
 
-    def __init__(self, chain, cfg, facts, out, domain, bag_reference, timeout_s):
+    def __init__(self, chain, cfg, facts, out, domain, bag_reference, timeout_s, finish_timeout_s):
         self.chain, self.cfg, self.facts, self.domain = chain, cfg, facts, domain
+        self.finish_timeout_s = finish_timeout_s
         self.log_dir = out / 'logs' / chain.name
         self.runs_dir = out / 'runs'
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -565,10 +573,22 @@ class ChainRun:
             if rc is not None and rc != 0:
                 raise ChainFailure(self.chain, node, f'chain {self.chain.name}: node {node} '
                                    f'({" ".join(EXECUTABLES[node])}) {p.describe_rc()} after '
-                                   f'{p.t_end - p.t_start:.1f} s', p.tail())
+                                   f'{p.t_end - p.t_start:.1f} s (log {p.log_path})', p.tail())
         if all(self.procs[n].rc == 0 for n in NODES):
             self.t_end = time.monotonic()
             return 'done'
+        now = time.monotonic()
+        for node, ups in UPSTREAM.items():
+            p = self.procs[node]
+            if not self.finish_timeout_s or not p.alive or not all(self.procs[u].rc == 0 for u in ups):
+                continue
+            t_up = max(self.procs[u].t_end for u in ups)
+            if now - t_up > self.finish_timeout_s:
+                raise ChainFailure(self.chain, node, f'chain {self.chain.name}: node {node} '
+                                   f'({" ".join(EXECUTABLES[node])}) has not finished {now - t_up:.0f} s '
+                                   f'after its inputs ended ({", ".join(ups)} exited 0; finish_timeout '
+                                   f'{self.finish_timeout_s:.0f} s): it waits for messages that do not '
+                                   f'arrive or is stuck; see {p.log_path}', p.tail())
         if self.timeout_s and time.monotonic() - self.t_start > self.timeout_s:
             alive = [n for n in NODES if self.procs[n].alive]
             node = alive[0] if alive else None
@@ -655,6 +675,7 @@ def ekf_count_view(s):
         return d
     return {'imu_received': get('counts', 'imu', 'received'), 'imu_processed': get('counts', 'imu', 'processed'),
             'imu_rejected': get('counts', 'imu', 'rejected'), 'gnss_received': get('counts', 'gnss', 'received'),
+            'gnss_late': get('counts', 'gnss', 'rejected_by_reason', 'late') or 0,
             'forward_published': get('published', TOPIC_FWD),
             'smoothed_published': get('published', TOPIC_SMOOTH)}
 
@@ -700,6 +721,10 @@ def check_counts(cr):
         elif ekf['imu_received'] != ekf['imu_processed'] + ekf['imu_rejected']:
             problems.append(f'ekf: IMU received {ekf["imu_received"]} != processed '
                             f'{ekf["imu_processed"]} + rejected {ekf["imu_rejected"]}')
+        if ekf['gnss_late']:
+            problems.append(f'ekf: {ekf["gnss_late"]} GNSS fixes arrived after the IMU samples of their '
+                            'interval had been processed ("late"): in replay that breaks the stamp-order '
+                            'merge, the result would depend on timing')
         if graft and ekf['imu_received'] is not None and ekf['imu_received'] != graft['published']:
             problems.append(f'graft published {graft["published"]} but ekf received {ekf["imu_received"]}')
         if player and player.get(TOPIC_FIX) is not None and ekf['gnss_received'] is not None \
@@ -753,6 +778,7 @@ def run_ros(chains, cfg, facts, out, jobs, progress=True):
     pool = DomainPool(*cfg['domains'])
     bag_ref = use_bag_reference(cfg, facts)
     timeout = cfg['run_timeout'] or (600.0 + 3.0 * facts['duration_s'])
+    finish = cfg['finish_timeout'] or (120.0 + 0.1 * facts['duration_s'])
     todo = list(chains)
     active, records, durations = [], [], []
     t0 = time.monotonic()
@@ -762,7 +788,7 @@ def run_ros(chains, cfg, facts, out, jobs, progress=True):
             while todo and len(active) < jobs:
                 ch = todo.pop(0)
                 d = pool.acquire()
-                cr = ChainRun(ch, cfg, facts, out, d, bag_ref, timeout)
+                cr = ChainRun(ch, cfg, facts, out, d, bag_ref, timeout, finish)
                 cr.start()
                 active.append(cr)
                 say(f'run {ch.index + 1}/{total} {ch.name} started (ROS_DOMAIN_ID {d}; class {ch.error_class}, '
@@ -797,7 +823,8 @@ def run_ros(chains, cfg, facts, out, jobs, progress=True):
         for cr in active:
             records.append(chain_record(cr.chain, cr.domain, cr.started_utc, cr.duration(), None,
                                         'stopped', {n: p.describe_rc() for n, p in cr.procs.items()}))
-        say(f'all nodes stopped {time.monotonic() - t_stop:.1f} s after the failure')
+        say(f'all nodes stopped {time.monotonic() - t_stop:.1f} s after the '
+            f'{"interruption" if isinstance(exc, KeyboardInterrupt) else "failure"}')
         exc.records = records
         raise
     finally:
@@ -962,7 +989,12 @@ def build_parser():
     p.add_argument('--end', type=float, help='bag window end [s from the first message]')
     p.add_argument('--no-figures', action='store_true', help='no PNG figures in the report')
     p.add_argument('-q', '--quiet', action='store_true', help='less progress output')
+    p.add_argument('--debug', action='store_true', help='show tracebacks of unexpected errors')
     return p
+
+
+def _sigterm(signum, frame):  # noqa: ARG001
+    raise KeyboardInterrupt
 
 
 def main(argv=None):
@@ -974,6 +1006,7 @@ def main(argv=None):
         over['grades'] = [g.strip() for g in args.grades.split(',') if g.strip()]
     if args.seed is not None:
         over['seed'] = args.seed
+    old_term = signal.signal(signal.SIGTERM, _sigterm)     # like Ctrl-C: stop every node first
     try:
         cfg = load_config(args.config, over)
         for k in ('start', 'end'):
@@ -996,6 +1029,14 @@ def main(argv=None):
     except KeyboardInterrupt:
         print(f'{PROG}: interrupted', file=sys.stderr)
         return 130
+    except Exception as exc:  # a bug: one line unless --debug
+        if args.debug:
+            raise
+        print(f'{PROG}: internal error: {type(exc).__name__}: {" ".join(str(exc).split())} (rerun with '
+              '--debug for the traceback)', file=sys.stderr)
+        return 1
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
     print(ratio_tables_text(out))
     say(f'paper check: {doc.get("paper_check")}')
     say(f'report: {out / "report.md"}')

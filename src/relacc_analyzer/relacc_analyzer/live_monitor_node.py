@@ -1,0 +1,212 @@
+"""live_monitor_node: rolling Allan deviation of (grafted - clean) navigation solutions on /diagnostics.
+
+    scripts/ros2run relacc_analyzer live_monitor_node --ros-args \\
+        -p clean_topic:=/ekf/clean/odometry -p grafted_topic:=/ekf/grafted/odometry [-p period:=5.0]
+
+The ROS side of live mode (``scripts/live.sh``): subscribes to the two nav_msgs/Odometry solutions
+of the clean and the grafted EKF, pairs them by stamp and every ``period`` seconds publishes on
+``/diagnostics`` (diagnostic_msgs/DiagnosticArray) one DiagnosticStatus per error channel (north,
+east, down [m], velocity north, east, down [m/s], roll, pitch, yaw [deg]) with the overlapping ADEV
+of the difference over the last ``window`` seconds at every octave tau, the mean over the
+short-term band and the RMS (:mod:`relacc_analyzer.live_monitor`, pure numpy, does the work).
+
+Datum (the origin of ``map``, needed to express the difference in the local NED frame): the latched
+``/datum`` topic, else the parameter ``datum``, else the first valid fix on ``gnss_topic`` (a
+datum a few metres off changes the rotation by ~1e-6 rad).  Messages are decoded with
+``analyzer_node.decode_odometry`` (raw CDR, the analyzer's own decoder).  Runs until Ctrl-C.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from typing import Any
+
+NODE_NAME = 'live_monitor'
+
+USAGE = """\
+usage: live_monitor_node --ros-args [-p NAME:=VALUE ...]
+
+Rolling ADEV of the difference grafted - clean of two nav_msgs/Odometry solutions, per channel, on
+/diagnostics (diagnostic_msgs/DiagnosticArray) every `period` seconds.  Runs until Ctrl-C.
+
+parameters:
+  clean_topic     solution of the EKF fed with the clean IMU (default /ekf/clean/odometry)
+  grafted_topic   solution of the EKF fed with the grafted IMU (default /ekf/grafted/odometry)
+  gnss_topic      first fix = datum fallback (default /gnss/fix)
+  datum           [lat_deg, lon_deg, h_m] when nobody publishes /datum
+  label           text added to the diagnostic names (default: '')
+  period          seconds between /diagnostics messages (default 5)
+  window          rolling window [s] (default 60)
+  rate_hz         solution rate [Hz] (0 = from the stamps)
+  min_clusters    the longest tau keeps this many clusters (default 9)
+  band            short-term band [lo, hi] s (default [0.005, 1.0])
+  qos             reliable (default) | sensor_data
+"""
+
+PARAMS: dict[str, tuple[Any, str]] = {
+    'clean_topic': ('/ekf/clean/odometry', 'clean solution (nav_msgs/Odometry)'),
+    'grafted_topic': ('/ekf/grafted/odometry', 'grafted solution (nav_msgs/Odometry)'),
+    'gnss_topic': ('/gnss/fix', 'GNSS fixes (datum fallback)'),
+    'datum': (None, '[lat_deg, lon_deg, h_m] (default: /datum, else the first fix)'),
+    'label': ('', 'text added to the diagnostic names'),
+    'period': (5.0, 'seconds between /diagnostics messages'),
+    'window': (60.0, 'rolling window [s]'),
+    'rate_hz': (0.0, 'solution rate [Hz] (0 = estimate)'),
+    'min_clusters': (9, 'clusters kept at the longest tau'),
+    'band': ([0.005, 1.0], 'short-term band [s]'),
+    'qos': ('reliable', 'reliable | sensor_data'),
+}
+
+
+class ConfigError(ValueError):
+    pass
+
+
+def _float(p, k):
+    v = p[k]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ConfigError(f'parameter {k}: expected a number, got {v!r}')
+    return float(v)
+
+
+def check_params(p):
+    """Validate; returns a dict.  Raises ConfigError (one line)."""
+    from graft_imu.player_node import PlanError, parse_datum
+    full = {k: v[0] for k, v in PARAMS.items()}
+    full.update({k: v for k, v in p.items() if v is not None or k == 'datum'})
+    p = full
+    c = {k: p[k] for k in ('clean_topic', 'grafted_topic', 'gnss_topic', 'label', 'qos')}
+    if p['qos'] not in ('reliable', 'sensor_data'):
+        raise ConfigError(f'parameter qos: {p["qos"]!r} is not one of reliable, sensor_data')
+    for k in ('period', 'window', 'rate_hz'):
+        c[k] = _float(p, k)
+    if c['period'] <= 0 or c['window'] <= 0 or c['rate_hz'] < 0:
+        raise ConfigError('parameters period and window must be > 0 s, rate_hz >= 0')
+    mc = p['min_clusters']
+    if isinstance(mc, bool) or not isinstance(mc, int) or mc < 2:
+        raise ConfigError(f'parameter min_clusters: expected an integer >= 2, got {mc!r}')
+    c['min_clusters'] = mc
+    b = list(p['band'])
+    if len(b) != 2 or not all(isinstance(x, (int, float)) for x in b) or not 0 < b[0] <= b[1]:
+        raise ConfigError(f'parameter band: expected [lo, hi] with 0 < lo <= hi, got {b!r}')
+    c['band'] = (float(b[0]), float(b[1]))
+    try:
+        c['datum_deg'] = parse_datum(p['datum'])
+    except PlanError as err:
+        raise ConfigError(str(err)) from None
+    if c['clean_topic'] == c['grafted_topic']:
+        raise ConfigError('parameters clean_topic and grafted_topic name the same topic')
+    return c
+
+
+def _run(args) -> int:
+    from rclpy.node import Node
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import NavSatFix
+    from gnss_ins_ekf import rosio
+
+    from . import live_monitor as L
+    from .analyzer_node import MalformedOdometry, decode_odometry
+
+    node = Node(NODE_NAME)
+    log = node.get_logger()
+    try:
+        spec = {k: ((None, d) if isinstance(v, float) or k in ('datum', 'band') else (v, d))
+                for k, (v, d) in PARAMS.items()}
+        raw = rosio.declare_parameters(node, spec)
+        try:
+            c = check_params(raw)
+        except ConfigError as err:
+            raise rosio.NodeError(str(err), code=2) from None
+        state = {'mon': None, 'datum': c['datum_deg'], 'source': 'parameter datum' if c['datum_deg'] else None,
+                 'buf': {'clean': [], 'grafted': []}, 'bad': 0, 'published': 0}
+
+        def make_monitor():
+            lat, lon, h = state['datum']
+            state['mon'] = L.RollingAdev((math.radians(lat), math.radians(lon), h), c['window'],
+                                         c['rate_hz'], c['min_clusters'], c['band'])
+            log.info(f'datum ({lat:.9f}, {lon:.9f}, {h:.3f}) from {state["source"]}; window '
+                     f'{c["window"]:g} s, period {c["period"]:g} s')
+
+        def on_odom(which, raw_msg):
+            try:
+                st, _f, _c, v = decode_odometry(raw_msg)
+            except MalformedOdometry:
+                state['bad'] += 1
+                return
+            state['buf'][which].append((st, v))
+
+        def on_datum(m):
+            if state['datum'] is None:
+                state['datum'], state['source'] = (m.latitude, m.longitude, m.altitude), 'topic /datum'
+
+        def on_fix(m):
+            if state['datum'] is None and m.status.status >= 0 and all(
+                    map(math.isfinite, (m.latitude, m.longitude, m.altitude))):
+                state['datum'] = (m.latitude, m.longitude, m.altitude)
+                state['source'] = f'the first fix on {c["gnss_topic"]} (no /datum)'
+
+        qos = rosio.data_qos(c['qos'] == 'sensor_data')
+        node.create_subscription(Odometry, c['clean_topic'], lambda r: on_odom('clean', r), qos, raw=True)
+        node.create_subscription(Odometry, c['grafted_topic'], lambda r: on_odom('grafted', r), qos, raw=True)
+        node.create_subscription(NavSatFix, rosio.DATUM_TOPIC, on_datum, rosio.LATCHED_QOS)
+        node.create_subscription(NavSatFix, c['gnss_topic'], on_fix, rosio.SENSOR_QOS)
+        pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        log.info(f'{node.resolve_topic_name(c["grafted_topic"])} - {node.resolve_topic_name(c["clean_topic"])} '
+                 f'-> /diagnostics every {c["period"]:g} s')
+
+        def publish():
+            mon = state['mon']
+            for which in ('clean', 'grafted'):
+                rows = state['buf'][which]
+                if rows and mon is not None:
+                    import numpy as np
+                    st = np.array([r[0] for r in rows], np.int64)
+                    v = np.array([r[1] for r in rows], np.float64)
+                    mon.add(which, st, v[:, 0:3], v[:, 3:7], v[:, 7:10])
+                    state['buf'][which] = []
+            res = None
+            if mon is not None:
+                mon.update()
+                res = mon.result()
+            arr = DiagnosticArray()
+            arr.header.stamp = node.get_clock().now().to_msg()
+            for name, level, msg, kv in L.diagnostic_fields(res, c['label']):
+                s = DiagnosticStatus(level=bytes([level]), name=name, message=msg, hardware_id='relacc')
+                s.values = [KeyValue(key=k, value=v) for k, v in kv]
+                arr.status.append(s)
+            pub.publish(arr)
+            state['published'] += 1
+            if mon is not None:
+                cn = mon.counts
+                log.info(f'/diagnostics #{state["published"]}: ' + (arr.status[0].message if res is None else
+                         f'{res.samples} differences in {res.window_s:.1f} s at {res.rate_hz:.2f} Hz; '
+                         f'N {arr.status[0].message}') + f'; clean {cn["clean"]}, grafted {cn["grafted"]}, '
+                         f'matched {cn["matched"]}')
+
+        ex = rosio.make_executor()
+        ex.add_node(node)
+        next_pub = time.monotonic() + c['period']
+        try:
+            while True:
+                ex.spin_once(timeout_sec=0.05)
+                if state['mon'] is None and state['datum'] is not None:
+                    make_monitor()
+                if time.monotonic() >= next_pub:
+                    publish()
+                    next_pub += c['period']
+        finally:
+            ex.shutdown()
+    finally:
+        node.destroy_node()
+
+
+def main(args=None) -> int:
+    from gnss_ins_ekf import rosio
+    return rosio.run_node('live_monitor_node', lambda: _run(args), args, USAGE, errors=(ConfigError,))
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,95 @@
+"""Batch mode (relacc_analyzer.batch): every stage equals the node code it stands in for -- the
+bag decoding equals rosbags' decoder, the grafting equals graft_node's per-message core, the EKF's
+whole-array path equals ekf_node's per-sample EkfStream path, bit for bit.  (The end-to-end
+equality with the ROS nodes is tests/test_experiment.py::test_ros_and_batch_tables_are_equal.)"""
+import subprocess
+
+import numpy as np
+import pytest
+
+from relacc_analyzer import batch as B
+from relacc_analyzer import experiment as X
+
+
+@pytest.fixture(scope='module')
+def bag(tmp_path_factory):
+    p = tmp_path_factory.mktemp('batch') / 'syn30'
+    subprocess.run(['relacc-basebag', 'synthetic', '--duration', '30', '--rate', '100', '--seed', '4',
+                    '-o', str(p), '-q'], check=True)
+    return p
+
+
+@pytest.fixture(scope='module')
+def data(bag):
+    return B.read_bag(bag, X.DEFAULTS['player'])
+
+
+def test_read_bag_equals_rosbags_decoding(bag, data):
+    from graft_imu.bagio import BagReader
+    with BagReader(bag) as r:
+        msgs = [r.decode(t, raw) for _tp, t, _ts, raw in r.messages(['/imu/reference'])]
+        fixes = [r.decode(t, raw) for _tp, t, _ts, raw in r.messages(['/gnss/fix'])]
+        refs = [r.decode(t, raw) for _tp, t, _ts, raw in r.messages(['/reference/odometry'])]
+    assert data.imu_ns.tolist() == [m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec for m in msgs]
+    w = np.array([[m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z] for m in msgs])
+    f = np.array([[m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z] for m in msgs])
+    assert np.array_equal(data.gyro, w) and np.array_equal(data.acc, f)
+    assert np.array_equal(data.q_cov0, [m.orientation_covariance[0] for m in msgs])
+    assert [x[1:4] for x in data.fixes] == [(m.latitude, m.longitude, m.altitude) for m in fixes]
+    assert data.ref_vals.shape == (len(refs), 10)
+    assert np.array_equal(data.ref_vals[:, 0:3], [[m.pose.pose.position.x, m.pose.pose.position.y,
+                                                   m.pose.pose.position.z] for m in refs])
+    assert len(data.imu_ns) == 3000 and len(data.fixes) == 30
+
+
+def test_graft_equals_graft_node_core(bag, data):
+    from graft_imu.bagio import BagReader
+    from graft_imu.graft_node import check_params, decode_imu, make_core
+    keep, gyro, acc, counts = B.graft(data, 'all', 'mems', 7)
+    core = make_core(check_params({'error_class': 'all', 'grade': 'mems', 'seed': 7}))
+    with BagReader(bag) as r:
+        outs = [core.process(raw) for _tp, _t, _ts, raw in r.messages(['/imu/reference'])]
+    kept = [o for o in outs if o is not None]
+    assert keep.tolist() == [o is not None for o in outs]
+    dec = [decode_imu(o) for o in kept]
+    assert np.array_equal(gyro, [d['angular_velocity'] for d in dec])
+    assert np.array_equal(acc, [d['linear_acceleration'] for d in dec])
+    assert counts['received'] == core.counts['received'] == 3000
+    assert counts['processed'] == core.counts['processed'] == 2999 and counts['rejected'] == 1
+    assert not np.array_equal(gyro, data.gyro[keep])          # errors were injected
+
+
+def _fields(sol):
+    return [sol.t, sol.lat, sol.lon, sol.h, sol.v_ned, sol.q_nb, sol.std]
+
+
+@pytest.mark.parametrize('cls,grade', [('all', 'tactical'), ('none', 'navigation')])
+def test_array_path_equals_the_nodes_per_sample_path(bag, data, tmp_path, cls, grade):
+    facts = X.bag_facts(bag, X.DEFAULTS['player'])
+    cfg = X.load_config(None)
+    ch = X.Chain(0, cls, grade, grade, grade, grade, None if cls == 'none' else 1, 1)
+    keep, gyro, acc, _c = B.graft(data, cls, grade, 1)
+    params, _ = X.ekf_params(ch, cfg, facts, tmp_path)
+    assert params['init'] == 'reference' and params['imu_rate'] == 100.0
+    o = B.ekf_options(params)
+    ns, q, qc0 = data.imu_ns[keep], data.q_xyzw[keep], data.q_cov0[keep]
+    a = B.run_ekf(o, data, 'reference', ns, gyro, acc, q, qc0, exact_stream=False)
+    s = B.run_ekf(o, data, 'reference', ns, gyro, acc, q, qc0, exact_stream=True)
+    assert a[5] == 'arrays' and s[5] == 'stream'
+    assert np.array_equal(a[0], s[0]) and len(a[0]) == 2999
+    for x, y in zip(_fields(a[1]) + _fields(a[2]), _fields(s[1]) + _fields(s[2])):
+        assert np.array_equal(x, y)
+    assert np.array_equal(a[3], s[3])
+    ta, ts = B.to_trajectory(a[0], a[2], a[3], a[4], 's'), B.to_trajectory(s[0], s[2], s[3], s[4], 's')
+    for f in ('stamp_ns', 'position', 'orientation', 'velocity'):
+        assert np.array_equal(getattr(ta, f), getattr(ts, f))
+    ca, cs = a[4].counts(), s[4].counts()
+    assert ca['imu'] == cs['imu'] and ca['gnss'] == cs['gnss']
+    assert ca['imu']['received'] == ca['imu']['processed'] == 2999 and ca['gnss']['processed'] == 30
+
+
+def test_batch_cli_errors_are_one_line(tmp_path):
+    r = subprocess.run(['relacc-experiment', str(tmp_path / 'nope'), '--batch', '-o', str(tmp_path / 'o')],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert r.stderr.strip().count('\n') == 0 and 'no such file' in r.stderr

@@ -1,0 +1,280 @@
+"""relacc-experiment through the ROS nodes (real processes, real DDS, each chain in its own
+ROS_DOMAIN_ID from the experiment's locked range, never one of the 1-100 the other tests draw):
+
+- determinism: the ROS run and the batch run of the same bag and seeds give equal ratio and RMSE
+  tables (the CSV text) and bit-identical solutions, on a 60 s, 100 Hz synthetic drive with the
+  clean chain and awn, gwn, all of the tactical grade (the classes the ratio table needs);
+- faults: the EKF node SIGKILLed mid-run stops the experiment within 10 s with a message naming
+  it, its log tail, every MCAP file readable, run.json "failed"; a node that never starts (bad
+  parameter) is reported the same way;
+- configuration, run matrix, seeds, domain locks and count checks without ROS.
+"""
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from relacc_analyzer import experiment as X
+
+TIMEOUT = 400
+
+
+def basebag(path, duration, rate, seed):
+    subprocess.run(['relacc-basebag', 'synthetic', '--duration', str(duration), '--rate', str(rate),
+                    '--seed', str(seed), '-o', str(path), '-q'], check=True, timeout=120)
+    return path
+
+
+def write_cfg(path, **kw):
+    cfg = {'grades': ['tactical'], 'classes': ['awn', 'gwn', 'all'], 'seed': 3, 'jobs': 2,
+           'report': {'figures': False}}
+    cfg.update(kw)
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def run(args, env, timeout=TIMEOUT):
+    return subprocess.run(['relacc-experiment', *map(str, args)], env=env, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.fixture(scope='module')
+def short_bag(tmp_path_factory):
+    return basebag(tmp_path_factory.mktemp('exp') / 'syn60', 60, 100, 3)
+
+
+def test_ros_and_batch_tables_are_equal(short_bag, tmp_path, ros_env):
+    cfg = write_cfg(tmp_path / 'exp.yaml')
+    r = run([short_bag, '-c', cfg, '-o', tmp_path / 'ros'], ros_env)
+    assert r.returncode == 0, r.stderr[-3000:] + r.stdout[-3000:]
+    b = run([short_bag, '-c', cfg, '-o', tmp_path / 'batch', '--batch'], ros_env)
+    assert b.returncode == 0, b.stderr[-3000:] + b.stdout[-3000:]
+    ros, bat = tmp_path / 'ros', tmp_path / 'batch'
+    for name in ('ratios.csv', 'rmse.csv'):
+        assert (ros / name).read_text() == (bat / name).read_text(), name
+    ratios = (ros / 'ratios.csv').read_text().splitlines()
+    assert len(ratios) == 1 + 4            # awn, gwn x forward, smoothed (against all)
+    runs = sorted(p.name for p in (ros / 'runs').iterdir())
+    assert runs == sorted(p.name for p in (bat / 'runs').iterdir()) and len(runs) == 8
+    for name in runs:
+        with np.load(ros / 'runs' / name / 'solution.npz') as a, np.load(bat / 'runs' / name / 'solution.npz') as c:
+            for k in ('stamp_ns', 'position', 'orientation', 'velocity'):
+                assert np.array_equal(a[k], c[k]), (name, k)
+        assert list((ros / 'runs' / name).glob('*.mcap')), name
+    # the ratio table printed, the report with its paper-check section, run.json
+    assert 'impact ratio eq. (20), tactical grade, smoothed' in r.stdout
+    assert 'report: ' in r.stdout and str(ros / 'report.md') in r.stdout
+    md = (ros / 'report.md').read_text()
+    assert '## Paper check' in md and '`F10-vel-awn-1`' in md
+    doc = json.loads((ros / 'run.json').read_text())
+    assert doc['status'] == 'ok' and doc['mode'] == 'ros' and doc['format'] == 'relacc-experiment'
+    assert [c['name'] for c in doc['chains']] and len(doc['chains']) == 4
+    assert {c['name'] for c in doc['chains']} == {'navigation-none', 'tactical-awn', 'tactical-gwn',
+                                                  'tactical-all'}
+    for c in doc['chains']:
+        assert c['status'] == 'ok' and 120 <= c['ros_domain_id'] <= 230
+        assert c['seed'] == (None if c['error_class'] == 'none' else 3)
+        k = c['counts']
+        assert k['player']['/imu/reference'] == 6000 and k['graft']['received'] == 6000
+        assert k['graft']['published'] == k['ekf']['counts']['imu']['received'] == 5999
+        assert k['analyzer']['forward']['received'] == k['analyzer']['smoothed']['received'] == 5999
+        assert (tmp_path / 'ros' / 'logs' / c['name'] / 'ekf.log').is_file()
+    assert doc['versions']['numpy'] == np.__version__ and 'rclpy' in ''.join(doc['versions'])
+    assert doc['timing']['runs_s'] > 0 and doc['paper_check']
+    bdoc = json.loads((bat / 'run.json').read_text())
+    assert bdoc['mode'] == 'batch' and bdoc['seeds'] == doc['seeds']
+
+
+def _pid_of(fragment, timeout=60):
+    """PID of the process whose command line contains ``fragment`` (a unique params-file path)."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        for d in Path('/proc').iterdir():
+            if d.name.isdigit():
+                try:
+                    if fragment in (d / 'cmdline').read_bytes().replace(b'\0', b' ').decode(errors='replace'):
+                        return int(d.name)
+                except OSError:
+                    pass
+        time.sleep(0.2)
+    raise AssertionError(f'no process with {fragment!r} in its command line')
+
+
+def _wait_for(path, text, timeout=90):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if path.is_file() and text in path.read_text(errors='replace'):
+            return
+        time.sleep(0.1)
+    raise AssertionError(f'{path}: no {text!r} within {timeout} s')
+
+
+def test_killing_the_ekf_mid_run_stops_everything_within_10_s(tmp_path, ros_env):
+    bag = basebag(tmp_path / 'syn120', 120, 200, 5)
+    cfg = write_cfg(tmp_path / 'exp.yaml', classes=['all'], include_clean=False, jobs=1)
+    out = tmp_path / 'out'
+    p = subprocess.Popen(['relacc-experiment', str(bag), '-c', str(cfg), '-o', str(out)], env=ros_env,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        logs = out / 'logs' / 'tactical-all'
+        pid = _pid_of(str(logs / 'ekf.yaml'))
+        _wait_for(logs / 'graft.log', 'subscriber(s) after')    # data flows through the chain
+        time.sleep(3.0)
+        assert p.poll() is None, 'the chain ended before the kill'
+        os.kill(pid, signal.SIGKILL)
+        t_kill = time.monotonic()
+        so, se = p.communicate(timeout=60)
+        dt = time.monotonic() - t_kill
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 1, se
+    assert dt < 10.0, f'experiment took {dt:.1f} s to stop'
+    assert 'node ekf (gnss_ins_ekf ekf_node) killed by signal SIGKILL' in se
+    assert '--- last log lines of ekf' in se and '[ekf]' in se
+    doc = json.loads((out / 'run.json').read_text())
+    assert doc['status'] == 'failed' and doc['failure']['node'] == 'ekf'
+    assert doc['failure']['chain'] == 'tactical-all'
+    from graft_imu.bagio import BagReader
+    mcaps = sorted((out / 'runs').rglob('*.mcap'))
+    assert len(mcaps) == 2
+    for m in mcaps:
+        with BagReader(m) as r:
+            assert r.truncation is None, m         # closed properly: the analyzer was stopped first
+            assert r.message_count > 0
+    for node in ('player', 'graft', 'analyzer'):   # nothing left running
+        log = (out / 'logs' / 'tactical-all' / f'{node}.log').read_text()
+        assert 'interrupted' in log or 'done' in log, node
+
+
+def test_a_node_that_never_starts_is_reported(short_bag, tmp_path, ros_env):
+    cfg = write_cfg(tmp_path / 'exp.yaml', classes=['all'], include_clean=False, jobs=1,
+                    ekf={'cov_rate': -1.0})
+    t0 = time.monotonic()
+    r = run([short_bag, '-c', cfg, '-o', tmp_path / 'out'], ros_env, timeout=120)
+    assert r.returncode == 1 and time.monotonic() - t0 < 60
+    assert 'node ekf (gnss_ins_ekf ekf_node) exit status 2' in r.stderr
+    assert 'cov_rate' in r.stderr
+    doc = json.loads((tmp_path / 'out' / 'run.json').read_text())
+    assert doc['status'] == 'failed' and doc['failure']['node'] == 'ekf'
+
+
+# --- without ROS --------------------------------------------------------------------------------
+def test_config_errors_are_one_line(tmp_path):
+    bad = [({'grades': ['tactical', 'nonsense']}, 'nonsense'), ({'classes': ['none']}, 'class'),
+           ({'colour': 'red'}, 'unknown key'), ({'seed': -1}, 'seed'),
+           ({'domains': [5, 300]}, 'domains'), ({'report': {'band': [1.0, 0.1]}}, 'band'),
+           ({'seed_policy': 'random'}, 'seed_policy'), ({'player': {'rate': -1}}, 'player.rate')]
+    for doc, what in bad:
+        p = tmp_path / 'c.yaml'
+        p.write_text(yaml.safe_dump(doc))
+        with pytest.raises(X.ExperimentError, match=what) as e:
+            X.load_config(p)
+        assert '\n' not in str(e.value) and str(p) in str(e.value)
+    p.write_text('grades: [tactical\n')
+    with pytest.raises(X.ExperimentError, match='invalid YAML'):
+        X.load_config(p)
+    r = subprocess.run(['relacc-experiment', str(tmp_path / 'missing-bag')], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2 and r.stderr.count('\n') == 1 and 'no such file' in r.stderr
+
+
+def test_default_config_file_equals_the_defaults():
+    root = Path(__file__).resolve().parents[1]
+    assert X.load_config(root / 'config' / 'experiment.yaml') == X.load_config(None)
+
+
+def test_run_matrix_and_seeds():
+    cfg = X.load_config(None)
+    chains = X.plan_chains(cfg)
+    assert len(chains) == 15 and chains[0].name == 'navigation-none' and chains[0].seed is None
+    assert chains[0].filter_grade == 'navigation'
+    assert [c.name for c in chains[1:8]] == [f'tactical-{c}' for c in X.SINGLE_CLASSES]
+    assert {c.seed for c in chains[1:]} == {1}
+    assert all(c.filter_grade == c.grade for c in chains[1:])
+    cfg['seed_policy'] = 'per_grade'
+    cfg['seed'] = 7
+    s = {c.name: c.seed for c in X.plan_chains(cfg)}
+    assert s['tactical-gwn'] == 7 and s['mems-gwn'] == 1007 and s['mems-all'] == 1007
+
+
+def test_domain_pool_never_hands_out_a_held_id(tmp_path):
+    a = X.DomainPool(150, 152, tmp_path)
+    b = X.DomainPool(150, 152, tmp_path)     # another experiment on the same machine
+    got = [a.acquire(), a.acquire(), b.acquire()]
+    assert sorted(got) == [150, 151, 152]
+    with pytest.raises(X.ChainFailure, match='no free ROS_DOMAIN_ID'):
+        b.acquire()
+    a.release(151)
+    assert b.acquire() == 151
+    a.release_all()
+    b.release_all()
+
+
+PLAYER_LOG = ('[INFO] [1.0] [player]: done: read 24060, published /imu/reference 12000, /gnss/fix 60, '
+              '/reference/odometry 12000; /gnss/fix: read 60, published 60, rejected 0; ... msg/s')
+GRAFT_LOG = ('[INFO] [1.0] [graft]: end of stream: /imu/reference announced 12000; /imu/reference: '
+             'received 12000, processed 11999, rejected 1 (first_sample_no_dt 1; rejected samples are '
+             'dropped); published 11999 on /imu/grafted and announced it on /imu/grafted/eos')
+
+
+def test_count_parsers_read_the_nodes_summary_lines():
+    assert X.parse_player_counts(PLAYER_LOG) == {'read': 24060, '/imu/reference': 12000, '/gnss/fix': 60,
+                                                 '/reference/odometry': 12000}
+    assert X.parse_graft_counts(GRAFT_LOG) == {'announced': 12000, 'received': 12000, 'processed': 11999,
+                                               'rejected': 1, 'published': 11999,
+                                               'output_topic': '/imu/grafted'}
+    assert X.parse_player_counts('nothing') is None and X.parse_graft_counts('') is None
+
+
+class _FakeProc:
+    def __init__(self, text):
+        self._t = text
+
+    def text(self):
+        return self._t
+
+
+def _fake_chain(tmp_path, graft_log, ekf_imu_received, analyzer_forward):
+    from relacc_analyzer import runs
+    chain = X.Chain(1, 'all', 'tactical', 'tactical', 'tactical', 'tactical', 1, 1)
+    rd = tmp_path / 'runs'
+    st = np.arange(5, dtype=np.int64) * 10_000_000
+
+    class CR:
+        pass
+    cr = CR()
+    cr.chain, cr.runs_dir = chain, rd
+    cr.procs = {'player': _FakeProc(PLAYER_LOG), 'graft': _FakeProc(graft_log)}
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    summary = tmp_path / 'ekf.summary.json'
+    summary.write_text(json.dumps({'counts': {'imu': {'received': ekf_imu_received, 'processed': 11999,
+                                                      'rejected': ekf_imu_received - 11999},
+                                              'gnss': {'received': 60}},
+                                   'published': {'/ekf/odometry': 11999, '/ekf/smoothed': 11999}}))
+    cr.params = {'ekf': ({'summary_file': str(summary)}, [])}
+    tr = runs.Trajectory(st, np.zeros((5, 3)), np.tile([0.0, 0.0, 0.0, 1.0], (5, 1)), np.zeros((5, 3)))
+    for mode, n in (('forward', analyzer_forward), ('smoothed', 11999)):
+        runs.write_run(rd / runs.run_name('tactical', 'all', mode), tr, None,
+                       {'solution': {'received': n, 'processed': n, 'rejected': 0}},
+                       error_class='all', grade='tactical', mode=mode, rate_hz=100.0,
+                       datum_deg=(30.0, 114.0, 20.0), seed=1)
+    return cr
+
+
+def test_count_check_accepts_balanced_books_and_names_a_mismatch(tmp_path):
+    c = X.check_counts(_fake_chain(tmp_path / 'a', GRAFT_LOG, 11999, 11999))
+    assert c['graft']['published'] == 11999
+    with pytest.raises(X.ChainFailure, match='graft published 11999 but ekf received 11998'):
+        X.check_counts(_fake_chain(tmp_path / 'b', GRAFT_LOG, 11998, 11999))
+    with pytest.raises(X.ChainFailure, match='ekf published 11999 forward solutions but the analyzer '
+                                             'received 11990'):
+        X.check_counts(_fake_chain(tmp_path / 'c', GRAFT_LOG, 11999, 11990))
+    with pytest.raises(X.ChainFailure, match='graft: no "end of stream:" summary line'):
+        X.check_counts(_fake_chain(tmp_path / 'd', 'crashed', 11999, 11999))
