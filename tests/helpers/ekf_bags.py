@@ -81,9 +81,11 @@ def decode_bag(path, window=None):
     return out
 
 
-def batch(d, imu_model, config, smooth=True):
-    """Batch EKF of decoded arrays.  Returns dict with stamps of the processed samples (``ns``),
-    the forward and smoothed Solutions, the filter, the datum (rad) and the time origin."""
+def batch(d, imu_model, config, smooth=True, init=None):
+    """Batch EKF of decoded arrays, initialised from the first reference message or with ``init``
+    (an InitialState at the first sample, t None).  Returns dict with stamps of the processed
+    samples (``ns``), the forward and smoothed Solutions, the filter, the datum (rad) and the time
+    origin."""
     ns = d['imu_ns']
     base = (int(ns[0]) // NS) * NS
     finite = np.all(np.isfinite(d['gyro']), 1) & np.all(np.isfinite(d['acc']), 1)
@@ -92,8 +94,8 @@ def batch(d, imu_model, config, smooth=True):
     prev = np.full(len(ns), -1, np.int64)
     prev[idx[1:]] = ns[idx[:-1]]
     dt = np.where(prev >= 0, (ns - prev) / 1e9, 1.0 / config.imu_rate)
-    rns = d['ref'][0]
-    after = idx[ns[idx] >= rns]
+    rns = d['ref'][0] if init is None else None
+    after = idx[ns[idx] >= rns] if init is None else []
     if len(after) and ns[after[0]] > rns:
         # the initial state is older than the first sample it accepts: that interval starts there
         dt[after[0]] = (ns[after[0]] - rns) / 1e9
@@ -103,11 +105,12 @@ def batch(d, imu_model, config, smooth=True):
     dvl = d['acc'] * sgn * dt[:, None]
     t = (ns - base) / 1e9
     datum = tuple(math.radians(x) for x in d['datum'][:2]) + (d['datum'][2],)
-    rns, p, q, v = d['ref']
-    lat, lon, h = frames.map_to_geodetic(np.array(p), datum)
-    q_nb = frames.ros_to_q_nb(np.array(q))
-    v_ned = att.quat_rotate(q_nb, np.array(v) * sgn)
-    init = ekf.InitialState(float(lat), float(lon), float(h), tuple(v_ned), tuple(q_nb), t=(rns - base) / 1e9)
+    if init is None:
+        rns, p, q, v = d['ref']
+        lat, lon, h = frames.map_to_geodetic(np.array(p), datum)
+        q_nb = frames.ros_to_q_nb(np.array(q))
+        v_ned = att.quat_rotate(q_nb, np.array(v) * sgn)
+        init = ekf.InitialState(float(lat), float(lon), float(h), tuple(v_ned), tuple(q_nb), t=(rns - base) / 1e9)
     # covariance ENU -> NED: swap E/N, negate cross terms with U; type 0 -> None (fallback)
     perm = np.array([[0, 1, 0], [1, 0, 0], [0, 0, -1.0]])
     cov = [None if ty == 0 else perm @ c @ perm.T for c, ty in zip(d['gnss_cov'], d['gnss_type'])]

@@ -191,7 +191,8 @@ def throughput(a):
         ts = s['timing_s']
         nf = s['published']['/ekf/odometry']
         print(f'ekf_node: {nf} samples; input + forward + /ekf/odometry{"" if a.no_fix else " + /ekf/fix"} '
-              f'{ts["input_forward"]:.1f} s = {nf / ts["input_forward"]:.0f} samples/s; smoother '
+              f'{ts["input_forward"]:.1f} s = {nf / ts["input_forward"]:.0f} samples/s (node CPU '
+              f'{ts["input_forward_cpu"]:.1f} s = {nf / ts["input_forward_cpu"]:.0f} samples per CPU s); smoother '
               f'{ts["smoother"]:.2f} s; /ekf/smoothed {ts["smoothed_publish"]:.1f} s = '
               f'{nf / max(ts["smoothed_publish"], 1e-9):.0f} msg/s; acknowledgements {ts["acknowledgements"]:.1f} s')
         print(f'load average (1 min) at start/end: {load0:.1f} / {load1:.1f} on {os.cpu_count()} cores')

@@ -733,21 +733,31 @@ class EkfStream:
         rows = self._rows
         row_ns = self._row_ns
         base = self.base_ns
-        k = 0
-        kmax = math.inf if max_samples is None else max_samples
-        while q and k < kmax and self._releasable(q[0].ns):
-            k += 1
-            s = q.popleft()
-            prev = self.prev_ns
-            if prev is None:
-                # the first accepted sample: the initial one (nominal interval) or, when the initial
-                # state is older, the first after it (interval from the initial time)
-                t0 = self.init_t_ns
-                dt = (s.ns - t0) / NS if t0 is not None and s.ns > t0 else self.dt_first
+        kmax = len(q) if max_samples is None else min(max_samples, len(q))
+        batch = []
+        while len(batch) < kmax and self._releasable(q[0].ns):
+            batch.append(q.popleft())
+        if not batch:
+            return 0
+        # intervals predicted on the assumption that every finite sample is accepted, so that the
+        # boundary conversion (frames.ros_imu_to_increments) runs once per batch; a sample whose
+        # actual previous accepted stamp differs from the prediction is converted again on its own
+        stamps = [s.ns for s in batch]
+        prev_pred = []
+        p = self.prev_ns
+        for s in batch:
+            prev_pred.append(p)
+            if all(map(math.isfinite, s.gyro)) and all(map(math.isfinite, s.acc)) and (p is None or s.ns > p):
+                p = s.ns
+        dts = np.array([self._dt(s.ns, pp) for s, pp in zip(batch, prev_pred)])
+        dth_all, dvl_all = frames.ros_imu_to_increments(np.array([s.gyro for s in batch]),
+                                                         np.array([s.acc for s in batch]), dts)
+        for j, s in enumerate(batch):
+            if self.prev_ns == prev_pred[j]:
+                dth, dvl = dth_all[j], dvl_all[j]
             else:
-                dt = (s.ns - prev) / NS
-            dth, dvl = frames.ros_imu_to_increments(s.gyro, s.acc, dt)
-            if f.add_imu((s.ns - base) / NS, dth, dvl):
+                dth, dvl = frames.ros_imu_to_increments(s.gyro, s.acc, self._dt(s.ns, self.prev_ns))
+            if f.add_imu((stamps[j] - base) / NS, dth, dvl):
                 self.prev_ns = s.ns
                 r = f.last
                 row = np.empty(W_ROW)
@@ -760,7 +770,16 @@ class EkfStream:
                 row[R_GYRO:R_GYRO + 3] = s.gyro
                 rows.append(row)
                 row_ns.append(s.ns)
+        k = len(batch)
         return k
+
+    def _dt(self, ns, prev):
+        """Interval [s] of a sample: from the last accepted sample; for the first accepted one the
+        nominal 1 / imu_rate, or from the initial time when the initial state is older."""
+        if prev is not None:
+            return (ns - prev) / NS
+        t0 = self.init_t_ns
+        return (ns - t0) / NS if t0 is not None and ns > t0 else self.dt_first
 
     def has_work(self):
         """A sample could be processed now (or the filter could start)."""
@@ -1228,16 +1247,22 @@ class _NodeRun:
                 self.log.warning(f'no publisher on {self.datum_topic} after {o["discovery_wait"]:g} s: datum from '
                                  f'{st.datum_source or "the first valid GNSS fix"}')
         if st.init is None:
-            if st.ref_first is not None or (self.node.count_publishers(self.ref_topic) > 0 and not st.ref_done):
-                mode = 'reference'
-            elif st.ref_done or waited >= o['discovery_wait']:
-                mode = 'parameters' if o['init_position'] is not None else 'auto_level'
+            # reference once it delivers a message; a publisher without a message yet: wait for the
+            # message or its end of stream; no publisher within discovery_wait or an empty stream:
+            # parameters (init_position set) or auto_level
+            fallback = 'parameters' if o['init_position'] is not None else 'auto_level'
+            if st.ref_first is not None:
+                mode, why = 'reference', f'{self.ref_topic} delivered a message'
+            elif st.ref_done:
+                mode, why = fallback, f'{self.ref_topic} ended without a message'
+            elif self.node.count_publishers(self.ref_topic) > 0:
+                return
+            elif waited >= o['discovery_wait']:
+                mode, why = fallback, f'no publisher on {self.ref_topic} after {o["discovery_wait"]:g} s'
             else:
                 return
-            if mode == 'reference' and st.ref_first is None and st.ref_done:
-                mode = 'parameters' if o['init_position'] is not None else 'auto_level'
             st.decide_init(make_initialiser(mode, o))
-            self.log.info(f'init auto -> {mode}')
+            self.log.info(f'init auto -> {mode} ({why})')
 
     def run(self):
         rosio, node, log, o, st = self.rosio, self.node, self.log, self.o, self.stream
@@ -1280,6 +1305,7 @@ class _NodeRun:
         ex = rosio.make_executor()
         ex.add_node(node)
         t0 = self.t_start = time.monotonic()
+        self.cpu_start = time.process_time()
         period = o['progress_period']
         next_log = t0 + period if period else math.inf
         last_n, last_t = 0, t0
@@ -1290,6 +1316,10 @@ class _NodeRun:
                 break
             if st.init is None or st.datum is None:
                 self._decide()
+            if self.ref_sub is not None and st.filter is not None:
+                # the reference only initialises: stop receiving it (half of a replay's messages)
+                self.node.destroy_subscription(self.ref_sub)
+                self.ref_sub = None
             if st.input_complete() and not st.imu_q:
                 break
             if st.input_complete() and st.filter is None and (st.init is not None or st.ref_done):
@@ -1313,6 +1343,7 @@ class _NodeRun:
     def _end(self, ex, outs, datum_sub):
         rosio, log, o, st = self.rosio, self.log, self.o, self.stream
         t_in = time.monotonic()
+        cpu_in = time.process_time() - self.cpu_start
         fwd = st.finish()
         if fwd is not None:
             self._publish_forward()
@@ -1347,7 +1378,7 @@ class _NodeRun:
                  + (f', {self.fix.topic} {self.fix.count}' if self.fix is not None else '')
                  + (f', {self.smoothed.topic} {self.smoothed.count}' if self.smoothed is not None else ''))
         run_s = max(t_in - self.t_start, 1e-9)
-        log.info(f'timing: input+forward {run_s:.2f} s ({self.odom.count / run_s:.0f} samples/s), '
+        log.info(f'timing: input+forward {run_s:.2f} s ({self.odom.count / run_s:.0f} samples/s; CPU {cpu_in:.2f} s), '
                  f'smoother {t_smooth:.2f} s, smoothed publishing {max(t_sm_pub - t_fwd - t_smooth, 0):.2f} s '
                  f'({n_sm / max(t_sm_pub - t_fwd - t_smooth, 1e-9):.0f} msg/s), acknowledgements '
                  f'{t_done - t_sm_pub:.2f} s')
@@ -1366,7 +1397,7 @@ class _NodeRun:
                 'time_origin_ns': st.base_ns,
                 'counts': c,
                 'published': {p.topic: p.count for p in outs},
-                'timing_s': {'input_forward': run_s, 'smoother': t_smooth,
+                'timing_s': {'input_forward': run_s, 'input_forward_cpu': cpu_in, 'smoother': t_smooth,
                              'smoothed_publish': max(t_sm_pub - t_fwd - t_smooth, 0.0),
                              'acknowledgements': t_done - t_sm_pub},
             }
