@@ -4,7 +4,6 @@ in any arrival order, bad input, live mode, initialisation accuracy, parameters.
 import logging
 import math
 import pathlib
-import struct
 import sys
 
 import numpy as np

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from gnss_ins_ekf import attitude as att
-from gnss_ins_ekf import earth, ekf, frames
+from gnss_ins_ekf import ekf, frames
 from gnss_ins_ekf.imu_model import ImuModel
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -191,3 +191,37 @@ def test_bad_parameter_one_line(ros2run, ros_env):
     assert 'Traceback' not in r.stderr
     err = [ln for ln in r.stderr.splitlines() if 'error' in ln]
     assert len(err) == 1 and 'parameter init' in err[0] and 'auto_level' in err[0]
+
+
+def test_no_initial_state_ends_streams_and_fails_in_one_line(bag, ros2run, ros_env, tmp_path):
+    """No reference and no GNSS replayed: init auto -> auto_level finds no heading.  The node still
+    ends its output streams (eos 0, so no consumer hangs), reports the counts and exits 1 with one
+    line naming the cause; no traceback."""
+    path, _truth = bag
+    rec = subprocess.Popen(REC + ['--out', str(tmp_path / 'rec.npz'), '--timeout', str(TIMEOUT - 10)] + OUT_TOPICS,
+                           env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    node = subprocess.Popen(list(ros2run) + ['gnss_ins_ekf', 'ekf_node', '--ros-args', '--params-file',
+                                             str(PARAMS_FILE), '-p', f'imu_rate:={RATE}', '-p', 'min_subscribers_fix:=1',
+                                             '-p', f'summary_file:={tmp_path / "summary.json"}',
+                                             '-r', '/imu/grafted:=/imu/reference'],
+                            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(0.5)
+    player = subprocess.Popen(list(ros2run) + ['graft_imu', 'player_node', '--ros-args', '-p', f'bag:={path}',
+                                               '-p', 'reference_topic:=none', '-p', 'gnss_topic:=none',
+                                               '-p', 'end:=20.0'],
+                              env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    prc, _o, perr = finish(player)
+    nrc, _o, nerr = finish(node)
+    rrc, _o, _rerr = finish(rec)
+    assert prc == 0, perr[-2000:]
+    assert nrc == 1 and rrc == 0, nerr[-3000:]
+    assert 'Traceback' not in nerr
+    err = [ln for ln in nerr.splitlines() if ln.startswith('ekf_node: error:')]
+    assert len(err) == 1 and 'heading_min_speed' in err[0], nerr[-2000:]
+    assert 'init auto -> auto_level' in nerr
+    outputs, meta = ekf_bags.read_recording(tmp_path / 'rec.npz')
+    assert all(v['count'] == 0 and v['announced'] == 0 for v in meta['topics'].values())
+    s = json.loads((tmp_path / 'summary.json').read_text())
+    assert s['complete'] is False and 'heading_min_speed' in s['error']
+    c = s['counts']['imu']
+    assert c['received'] == 2001 and c['rejected_by_reason'] == {'no_initial_state': 2001}   # end:=20 inclusive

@@ -81,7 +81,9 @@ parameters (defaults in config/ekf_node.yaml):
   lever_arm, imu_rate, gap_factor, cov_rate, gnss_sigma_ned, gate_probability, init_pos_std,
   init_vel_std, init_att_std, init_sensor_std_scale   filter parameters (config/ekf.yaml)
   smooth                run the RTS smoother and publish /ekf/smoothed (default true)
-  init                  auto | reference | parameters | auto_level (default auto)
+  init                  auto | reference | parameters | auto_level (default auto: reference once
+                        /reference/odometry delivers a message, else parameters when init_position
+                        is set, else auto_level)
   init_position         [lat_deg, lon_deg, h_m] of the IMU (init parameters)
   init_velocity_ned     [m/s] (init parameters; default 0)
   init_rpy_ned_deg      roll, pitch, yaw [deg] of FRD w.r.t. NED, yaw from north (init parameters)
