@@ -181,6 +181,7 @@ def test_remapped_outputs_and_stalled_subscriber(tmp_path, ros2run, ros_env):
     assert '-> /x/imu' in perr
     retried = int(perr.split('writes retried on a full history: ')[1].split()[0])
     assert retried > 0, 'the stalled subscriber should have made the player retry'
+    assert '/x/imu: subscriber stalled (write blocked > DDS max_blocking_time, 1 time(s) so far' in perr
 
 
 def test_truncated_mcap_replays_readable_part(tmp_path, ros2run, ros_env):

@@ -19,6 +19,6 @@
     min_subscribers_reference: -1
     wait_timeout: 0.0          # 0 = wait for subscribers forever
     ack_timeout: 0.0           # 0 = wait for acknowledgements forever
-    eos_wait: 5.0
+    eos_wait: 30.0             # bound on waiting for eos and /datum subscriptions at the end
     allow_backwards: false     # header stamps going backwards are fatal before publishing
     progress_period: 5.0

@@ -59,8 +59,10 @@ parameters:
                       Topics without messages in the bag are not waited for.
   wait_timeout        give up waiting for subscribers after this many seconds (0 = forever)
   ack_timeout         give up waiting for acknowledgements after this many seconds (0 = forever)
-  eos_wait            at the end, wait up to this many seconds for every data subscriber's eos
-                      subscription to match before announcing end of stream (default 5)
+  eos_wait            at the end, wait up to this many seconds until every data subscriber's eos
+                      subscription (and, when GNSS or reference have subscribers, a /datum
+                      subscription) matched: latched messages reach only subscriptions matched
+                      while the player lives (default 30)
   allow_backwards     header stamps going backwards within a topic are a fatal error found before
                       publishing anything (default); true = warn with topic and index and go on
   progress_period     seconds between progress log lines (default 5)
@@ -84,7 +86,7 @@ PARAMS: dict[str, tuple[Any, str]] = {
     'min_subscribers_reference': (-1, 'override for /reference/odometry (-1 = min_subscribers)'),
     'wait_timeout': (0.0, 'seconds to wait for subscribers (0 = forever)'),
     'ack_timeout': (0.0, 'seconds to wait for acknowledgements (0 = forever)'),
-    'eos_wait': (5.0, 'seconds to wait for eos subscriptions to match at the end'),
+    'eos_wait': (30.0, 'seconds to wait for eos and /datum subscriptions to match at the end'),
     'allow_backwards': (False, 'header stamps going backwards: warn instead of failing'),
     'progress_period': (5.0, 'seconds between progress log lines'),
 }
@@ -412,11 +414,23 @@ def _run(node, log, rosio, reader: BagReader, p: dict) -> int:
         raise
     t_pub = time.monotonic() - t_start
 
-    # end of stream: let eos subscriptions match, announce, wait for every acknowledgement
+    # end of stream.  Latched data (eos, /datum) reaches only subscriptions matched while the
+    # player lives: first let every data subscriber's eos subscription match, and a /datum
+    # subscription when GNSS or reference have subscribers (normally long done; bounded by
+    # eos_wait for consumers that track neither), then announce and wait for all acknowledgements.
+    def unmatched():
+        out = [rosio.eos_topic(sp.topic) for sp in streams.values()
+               if sp.eos_subscription_count() < sp.subscription_count()]
+        geo = (streams['gnss'], streams['reference'])      # their consumers need the datum
+        if any(sp.subscription_count() for sp in geo) and not datum_pub.get_subscription_count():
+            out.append(datum_pub.topic_name)
+        return out
     deadline = time.monotonic() + max(float(p['eos_wait']), 0.0)
-    while time.monotonic() < deadline and any(
-            sp.eos_subscription_count() < sp.subscription_count() for sp in streams.values()):
+    while unmatched() and time.monotonic() < deadline:
         time.sleep(0.02)
+    if unmatched():
+        log.warning(f'after {p["eos_wait"]:g} s still no subscription on {", ".join(unmatched())} '
+                    'for every data subscriber: those consumers will not see it')
     for sp in streams.values():
         if not sp.finished:
             sp.announce_end()
