@@ -1100,27 +1100,11 @@ def _run_node(args):
 
 
 def publish_all(stream_pub, messages):
-    """Publish raw messages in order; a publish that times out (RELIABLE KEEP_ALL history full
-    while a subscriber is slow: Fast DDS gives up after its max_blocking_time) is retried, so a
-    slow subscriber throttles this node instead of failing it."""
-    from rclpy._rclpy_pybind11 import RCLError
+    """Publish raw messages in order (rosio.StreamPublisher retries a write that timed out because
+    a subscriber is slow, so a slow subscriber throttles this node instead of failing it)."""
     pub = stream_pub.publish
     for m in messages:
-        try:
-            pub(m)
-        except RCLError as err:
-            if 'cannot publish' not in str(err):
-                raise
-            delay = 0.001
-            while True:
-                time.sleep(delay)
-                try:
-                    pub(m)
-                    break
-                except RCLError as err2:
-                    if 'cannot publish' not in str(err2):
-                        raise
-                    delay = min(2 * delay, 0.05)
+        pub(m)
 
 
 class _NodeRun:
