@@ -24,7 +24,12 @@ def data(bag):
     return B.read_bag(bag, X.DEFAULTS['player'])
 
 
-def test_read_bag_equals_rosbags_decoding(bag, data):
+@pytest.fixture(scope='module')
+def data_ref(bag):
+    return B.read_bag(bag, X.DEFAULTS['player'], with_reference=True)
+
+
+def test_read_bag_equals_rosbags_decoding(bag, data, data_ref):
     from graft_imu.bagio import BagReader
     with BagReader(bag) as r:
         msgs = [r.decode(t, raw) for _tp, t, _ts, raw in r.messages(['/imu/reference'])]
@@ -35,11 +40,29 @@ def test_read_bag_equals_rosbags_decoding(bag, data):
     f = np.array([[m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z] for m in msgs])
     assert np.array_equal(data.gyro, w) and np.array_equal(data.acc, f)
     assert np.array_equal(data.q_cov0, [m.orientation_covariance[0] for m in msgs])
+    assert np.array_equal(data.q_xyzw, [[m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w]
+                                        for m in msgs])
     assert [x[1:4] for x in data.fixes] == [(m.latitude, m.longitude, m.altitude) for m in fixes]
-    assert data.ref_vals.shape == (len(refs), 10)
-    assert np.array_equal(data.ref_vals[:, 0:3], [[m.pose.pose.position.x, m.pose.pose.position.y,
-                                                   m.pose.pose.position.z] for m in refs])
+    assert data_ref.ref_vals.shape == (len(refs), 10) and data.ref_vals.shape == (1, 10)
+    assert np.array_equal(data_ref.ref_vals[:, 0:3], [[m.pose.pose.position.x, m.pose.pose.position.y,
+                                                       m.pose.pose.position.z] for m in refs])
+    assert np.array_equal(data_ref.ref_vals[:, 7:10], [[m.twist.twist.linear.x, m.twist.twist.linear.y,
+                                                        m.twist.twist.linear.z] for m in refs])
+    assert np.array_equal(data.ref_vals[0], data_ref.ref_vals[0])
+    for f in ('imu_ns', 'gyro', 'acc', 'q_xyzw', 'q_cov0'):
+        assert np.array_equal(getattr(data, f), getattr(data_ref, f))
     assert len(data.imu_ns) == 3000 and len(data.fixes) == 30
+
+
+def test_imu_block_decoding_equals_message_by_message(bag, data):
+    """The vectorised decoder and the per-message fallback (mixed layouts) give the same numbers."""
+    from graft_imu.bagio import BagReader
+    with BagReader(bag) as r:
+        raws = [raw for _tp, _t, _ts, raw in r.messages(['/imu/reference'])]
+    block = B._decode_imu_block(raws)
+    assert block is not None and np.array_equal(block[0], data.imu_ns)
+    longer = raws[:5] + [raws[5] + bytes(4)]          # one message of another size: no block
+    assert B._decode_imu_block(longer) is None
 
 
 def test_graft_equals_graft_node_core(bag, data):

@@ -241,7 +241,7 @@ class _FakeProc:
         return self._t
 
 
-def _fake_chain(tmp_path, graft_log, ekf_imu_received, analyzer_forward):
+def _fake_chain(tmp_path, graft_log, ekf_imu_received, analyzer_forward, late=0):
     from relacc_analyzer import runs
     chain = X.Chain(1, 'all', 'tactical', 'tactical', 'tactical', 'tactical', 1, 1)
     rd = tmp_path / 'runs'
@@ -251,12 +251,14 @@ def _fake_chain(tmp_path, graft_log, ekf_imu_received, analyzer_forward):
         pass
     cr = CR()
     cr.chain, cr.runs_dir = chain, rd
+    cr.facts = {'_fix_ns': [1000, 2000, 3000]}
     cr.procs = {'player': _FakeProc(PLAYER_LOG), 'graft': _FakeProc(graft_log)}
     tmp_path.mkdir(parents=True, exist_ok=True)
     summary = tmp_path / 'ekf.summary.json'
     summary.write_text(json.dumps({'counts': {'imu': {'received': ekf_imu_received, 'processed': 11999,
                                                       'rejected': ekf_imu_received - 11999},
-                                              'gnss': {'received': 60}},
+                                              'gnss': {'received': 60, 'rejected_by_reason': {'late': late}}},
+                                   'init': {'stamp_ns': 1000},
                                    'published': {'/ekf/odometry': 11999, '/ekf/smoothed': 11999}}))
     cr.params = {'ekf': ({'summary_file': str(summary)}, [])}
     tr = runs.Trajectory(st, np.zeros((5, 3)), np.tile([0.0, 0.0, 0.0, 1.0], (5, 1)), np.zeros((5, 3)))
@@ -278,3 +280,7 @@ def test_count_check_accepts_balanced_books_and_names_a_mismatch(tmp_path):
         X.check_counts(_fake_chain(tmp_path / 'c', GRAFT_LOG, 11999, 11990))
     with pytest.raises(X.ChainFailure, match='graft: no "end of stream:" summary line'):
         X.check_counts(_fake_chain(tmp_path / 'd', 'crashed', 11999, 11999))
+    # one fix stamped at the initial state is late by the filter's rule; a second one is not
+    X.check_counts(_fake_chain(tmp_path / 'e', GRAFT_LOG, 11999, 11999, late=1))
+    with pytest.raises(X.ChainFailure, match='2 GNSS fixes rejected as late, 1 of them stamped at or before'):
+        X.check_counts(_fake_chain(tmp_path / 'f', GRAFT_LOG, 11999, 11999, late=2))

@@ -60,52 +60,90 @@ class BagData:
     datum_source: str
 
 
-def read_bag(bag, player_cfg):
-    """Decode the IMU, GNSS and reference messages of the window ``player_node`` would replay."""
+def plan(bag, player_cfg):
+    """``player_node.plan_playback`` of the bag with the experiment's player settings."""
     from graft_imu.bagio import BagReader
-    from graft_imu.graft_node import O_F, O_QCOV, O_QUAT, O_W, imu_layout
     from graft_imu.player_node import plan_playback
-    from .analyzer_node import decode_odometry
     p = {k: v for k, v in player_cfg.items() if k in ('rate', 'start', 'end', 'imu_topic', 'gnss_topic',
                                                         'reference_topic')}
     p['bag'] = str(bag)
     with BagReader(bag) as reader:
-        plan = plan_playback(reader, p)
-        imu_t, gnss_t, ref_t = plan.roles['imu'], plan.roles['gnss'], plan.roles['reference']
-        n = plan.counts[imu_t]
-        imu_ns = np.empty(n, np.int64)
-        gyro, acc, q4, qc0 = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4)), np.empty(n)
-        fixes, ref_ns, ref_vals = [], [], []
-        frame_id = None
-        k = 0
-        topics = [t for t in (imu_t, gnss_t, ref_t) if t]
-        for topic, msgtype, _t, raw in reader.messages(topics, plan.start_ns, plan.stop_ns):
+        return plan_playback(reader, p)
+
+
+def _decode_imu_block(raws):
+    """Stamps and fields of many serialized sensor_msgs/Imu: numpy views of the very bytes
+    ``GraftCore`` unpacks with ``struct`` (same doubles), when every message has the layout of the
+    first (encapsulation, frame_id length); else None."""
+    from graft_imu.graft_node import O_F, O_QCOV, O_QUAT, O_W, imu_layout
+    size = len(raws[0])
+    if any(len(r) != size for r in raws):
+        return None
+    e, _st, base = imu_layout(raws[0])
+    buf = np.frombuffer(b''.join(raws), dtype=np.uint8).reshape(len(raws), size)
+    head = bytes(raws[0][:16])
+    if not (buf[:, 0:4] == buf[0, 0:4]).all() or not (buf[:, 12:16] == np.frombuffer(head[12:16], np.uint8)).all():
+        return None
+    f8, i4, u4 = np.dtype(e + 'f8'), np.dtype(e + 'i4'), np.dtype(e + 'u4')
+
+    def col(off, n, dt):
+        return np.ascontiguousarray(buf[:, off:off + n * dt.itemsize]).view(dt).reshape(len(raws), n)
+    sec, nsec = col(4, 1, i4)[:, 0].astype(np.int64), col(8, 1, u4)[:, 0].astype(np.int64)
+    if np.any(nsec >= NS):
+        return None
+    return (sec * NS + nsec, col(base + O_W, 3, f8).astype(np.float64), col(base + O_F, 3, f8).astype(np.float64),
+            col(base + O_QUAT, 4, f8).astype(np.float64), col(base + O_QCOV, 1, f8)[:, 0].astype(np.float64))
+
+
+def read_bag(bag, player_cfg, playback=None, with_reference=False):
+    """Decode what ``player_node`` replays of the bag: every IMU and GNSS message of the window and
+    the reference topic's first message (the EKF's initial state) or, ``with_reference``, all of
+    them (what the analyzer records).  ``playback``: a plan from :func:`plan` (else made here)."""
+    from graft_imu.bagio import BagReader
+    from graft_imu.graft_node import O_F, O_QCOV, O_QUAT, O_W, imu_layout
+    from .analyzer_node import decode_odometry
+    pl = playback or plan(bag, player_cfg)
+    imu_t, gnss_t, ref_t = pl.roles['imu'], pl.roles['gnss'], pl.roles['reference']
+    raws, fixes, ref_ns, ref_vals = [], [], [], []
+    with BagReader(bag) as reader:
+        for topic, msgtype, _t, raw in reader.messages([t for t in (imu_t, gnss_t) if t], pl.start_ns,
+                                                       pl.stop_ns):
             if topic == imu_t:
-                e, st, base = imu_layout(raw)
-                imu_ns[k] = st
-                gyro[k] = struct.unpack_from(e + '3d', raw, base + O_W)
-                acc[k] = struct.unpack_from(e + '3d', raw, base + O_F)
-                q4[k] = struct.unpack_from(e + '4d', raw, base + O_QUAT)
-                qc0[k] = struct.unpack_from(e + 'd', raw, base + O_QCOV)[0]
-                if frame_id is None:
-                    slen = struct.unpack_from(e + 'I', raw, 12)[0]
-                    frame_id = bytes(raw[16:15 + slen]).decode('utf-8', 'replace')
-                k += 1
-            elif topic == gnss_t:
+                raws.append(raw)
+            else:
                 m = reader.decode(msgtype, raw)
                 fixes.append((int(m.header.stamp.sec) * NS + int(m.header.stamp.nanosec),
                               float(m.latitude), float(m.longitude), float(m.altitude),
                               tuple(float(x) for x in m.position_covariance),
                               int(m.position_covariance_type), int(m.status.status)))
-            else:
+        if ref_t:
+            for _topic, _mt, _t, raw in reader.messages([ref_t], pl.start_ns, pl.stop_ns):
                 st, _fid, _child, v = decode_odometry(raw)
                 ref_ns.append(st)
                 ref_vals.append(v)
-    return BagData(str(bag), imu_ns[:k], gyro[:k], acc[:k], q4[:k], qc0[:k],
-                   frame_id or 'imu_link', fixes,
+                if not with_reference:
+                    break
+    block = _decode_imu_block(raws) if raws else None
+    if block is None:                       # mixed layouts: message by message, as GraftCore does
+        n = len(raws)
+        ns, gyro, acc, q4, qc0 = np.empty(n, np.int64), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4)), np.empty(n)
+        for k, raw in enumerate(raws):
+            e, st, base = imu_layout(raw)
+            ns[k] = st
+            gyro[k] = struct.unpack_from(e + '3d', raw, base + O_W)
+            acc[k] = struct.unpack_from(e + '3d', raw, base + O_F)
+            q4[k] = struct.unpack_from(e + '4d', raw, base + O_QUAT)
+            qc0[k] = struct.unpack_from(e + 'd', raw, base + O_QCOV)[0]
+        block = (ns, gyro, acc, q4, qc0)
+    frame_id = 'imu_link'
+    if raws:
+        e, _st, _b = imu_layout(raws[0])
+        slen = struct.unpack_from(e + 'I', raws[0], 12)[0]
+        frame_id = bytes(raws[0][16:15 + slen]).decode('utf-8', 'replace')
+    return BagData(str(bag), *block, frame_id, fixes,
                    np.array(ref_ns, np.int64) if ref_ns else None,
                    np.array(ref_vals, np.float64) if ref_vals else None,
-                   tuple(float(x) for x in plan.datum), plan.datum_source)
+                   tuple(float(x) for x in pl.datum), pl.datum_source)
 
 
 # --- graft -----------------------------------------------------------------------------------------
@@ -271,7 +309,8 @@ def run_chains(chains, cfg, facts, out, progress=True, jobs=None, exact_stream=F
     from . import experiment as X
     global _DATA
     t0 = time.monotonic()
-    data = read_bag(facts['bag'], cfg['player'])
+    data = read_bag(facts['bag'], cfg['player'], facts.get('_plan'),
+                    with_reference=X.use_bag_reference(cfg, facts))
     if progress:
         X.say(f'batch: bag read in {time.monotonic() - t0:.1f} s ({data.imu_ns.size} IMU, '
               f'{len(data.fixes)} fixes, {0 if data.ref_ns is None else data.ref_ns.size} reference)')

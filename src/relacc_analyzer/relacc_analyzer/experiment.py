@@ -304,8 +304,15 @@ def bag_facts(bag, player_cfg):
         raise ExperimentError(str(exc)) from None
     imu = plan.roles['imu']
     n_imu = plan.counts[imu]
+    fix_ns = []
+    if plan.roles['gnss']:
+        with BagReader(bag) as reader:
+            st = reader.stamp_reader(reader.topics[plan.roles['gnss']].msgtype)
+            fix_ns = [st(raw) for _t, _m, _ts, raw in reader.messages([plan.roles['gnss']], plan.start_ns,
+                                                                        plan.stop_ns)]
     span = (plan.last_ns - plan.first_ns) / 1e9 if plan.first_ns is not None else 0.0
-    return {'bag': str(bag), 'roles': plan.roles, 'counts': plan.counts, 'imu_count': n_imu,
+    return {'bag': str(bag), '_plan': plan, '_fix_ns': fix_ns, 'roles': plan.roles, 'counts': plan.counts,
+            'imu_count': n_imu,
             'gnss_count': plan.counts.get(plan.roles['gnss'], 0) if plan.roles['gnss'] else 0,
             'reference_count': plan.counts.get(plan.roles['reference'], 0) if plan.roles['reference'] else 0,
             'duration_s': span, 'imu_rate_hz': (n_imu - 1) / span if span > 0 else 0.0,
@@ -721,10 +728,15 @@ def check_counts(cr):
         elif ekf['imu_received'] != ekf['imu_processed'] + ekf['imu_rejected']:
             problems.append(f'ekf: IMU received {ekf["imu_received"]} != processed '
                             f'{ekf["imu_processed"]} + rejected {ekf["imu_rejected"]}')
-        if ekf['gnss_late']:
-            problems.append(f'ekf: {ekf["gnss_late"]} GNSS fixes arrived after the IMU samples of their '
-                            'interval had been processed ("late"): in replay that breaks the stamp-order '
-                            'merge, the result would depend on timing')
+        # a fix stamped at or before the initial state is 'late' by the filter's rule (it lies before
+        # the first IMU interval); any other late fix reached the EKF after the IMU samples of its
+        # interval: the stamp-order merge failed and the result would depend on timing
+        init_ns = ((ekf_raw.get('init') or {}).get('stamp_ns'))
+        allowed = sum(1 for t in cr.facts.get('_fix_ns', []) if init_ns is not None and t <= init_ns)
+        if ekf['gnss_late'] > allowed:
+            problems.append(f'ekf: {ekf["gnss_late"]} GNSS fixes rejected as late, {allowed} of them stamped '
+                            'at or before the initial state: the others arrived after the IMU samples of '
+                            'their interval had been processed, so the result would depend on timing')
         if graft and ekf['imu_received'] is not None and ekf['imu_received'] != graft['published']:
             problems.append(f'graft published {graft["published"]} but ekf received {ekf["imu_received"]}')
         if player and player.get(TOPIC_FIX) is not None and ekf['gnss_received'] is not None \
@@ -925,7 +937,8 @@ def run_experiment(bag, cfg, out=None, jobs=None, batch=False, progress=True):
         raise ExperimentError(f'{out}: exists and is not empty (choose another --out)')
     out.mkdir(parents=True, exist_ok=True)
     doc = {'format': FORMAT, 'version': VERSION, 'mode': 'batch' if batch else 'ros',
-           'created_utc': _utc(), 'command': sys.argv, 'bag': str(bag.resolve()), 'bag_facts': facts,
+           'created_utc': _utc(), 'command': sys.argv, 'bag': str(bag.resolve()),
+           'bag_facts': {k: v for k, v in facts.items() if not k.startswith('_')},
            'config': cfg, 'jobs': jobs, 'seed_policy': cfg['seed_policy'],
            'seeds': {c.name: c.seed for c in chains}, 'versions': versions(), 'git': git_state(),
            'host': {'cpu_count': os.cpu_count(), 'node': platform.node()},
