@@ -86,7 +86,7 @@ def check_equal_to_batch(outputs, b):
         assert (o['frame'], o['child']) == ('map', 'imu_link')
         pos = frames.geodetic_to_map(sol.lat, sol.lon, sol.h, b['datum'])
         assert np.max(np.abs(o['pos'] - pos)) <= 1e-9, topic
-        q_nb = frames.ros_to_q_nb(o['q'])
+        q_nb = frames.map_ros_to_q_nb(o['q'], sol.lat, sol.lon, b['datum'])
         assert np.max(np.abs(att.attitude_error(q_nb, sol.q_nb))) <= 1e-12, topic
         v_ned = frames.body_flu_velocity_to_ned(o['v'], q_nb)
         assert np.max(np.abs(v_ned - sol.v_ned)) <= 1e-9, topic

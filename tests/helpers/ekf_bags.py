@@ -108,7 +108,7 @@ def batch(d, imu_model, config, smooth=True, init=None):
     if init is None:
         rns, p, q, v = d['ref']
         lat, lon, h = frames.map_to_geodetic(np.array(p), datum)
-        q_nb = frames.ros_to_q_nb(np.array(q))
+        q_nb = frames.map_ros_to_q_nb(np.array(q), lat, lon, datum)
         v_ned = att.quat_rotate(q_nb, np.array(v) * sgn)
         init = ekf.InitialState(float(lat), float(lon), float(h), tuple(v_ned), tuple(q_nb), t=(rns - base) / 1e9)
     # covariance ENU -> NED: swap E/N, negate cross terms with U; type 0 -> None (fallback)

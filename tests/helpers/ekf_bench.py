@@ -45,7 +45,7 @@ def run_stream(d, gyro, acc, mode, grade, rate, lever, init_kw=None):
     st.set_datum(*np.degrees(d.datum[:2]), d.datum[2], 'bench')
     r = d.ref
     pos = frames.geodetic_to_map(r.lat[0], r.lon[0], r.h[0], d.datum)
-    st.on_reference(int(d.imu_ns[0]), pos, frames.q_nb_to_ros(r.q_nb[0]),
+    st.on_reference(int(d.imu_ns[0]), pos, frames.q_nb_to_map_ros(r.q_nb[0], r.lat[0], r.lon[0], d.datum),
                     frames.ned_velocity_to_body_flu(r.v_ned[0], r.q_nb[0]))
     g = d.gnss
     for k in range(len(d.gnss_ns)):

@@ -312,7 +312,7 @@ def solution_to_ros(lat, lon, h, v_ned, q_nb, std, gyro_flu, datum, rate_var):
     ``std`` (N, 9): 1-sigma of position [m], velocity [m/s] (NED) and attitude errors [rad] (nav
     frame); ``gyro_flu`` (N, 3) the input mean rate of each sample [rad/s, FLU]; ``datum`` (lat, lon
     [rad], h); ``rate_var`` (3,) variance [rad^2/s^2] written for the angular rate.
-    Returns a dict: ``position`` (N, 3) map ENU [m]; ``orientation`` (N, 4) x, y, z, w of FLU
+    Returns a dict: ``position`` (N, 3) map ENU [m]; ``orientation`` (N, 4) x, y, z, w of FLU (w.r.t. the map axes)
     w.r.t. ENU; ``pose_covariance`` (N, 6, 6) ENU position and attitude (rotation about the map
     axes); ``twist_linear`` body FLU velocity; ``twist_angular`` omega_nb in FLU (measured rate minus
     the navigation-frame rate, not bias-compensated); ``twist_covariance`` (N, 6, 6) velocity in
@@ -325,7 +325,7 @@ def solution_to_ros(lat, lon, h, v_ned, q_nb, std, gyro_flu, datum, rate_var):
     std = np.asarray(std, dtype=np.float64)
     n = lat.shape[0]
     pos = frames.geodetic_to_map(lat, lon, h, datum)
-    q = frames.q_nb_to_ros(q_nb)
+    q = frames.q_nb_to_map_ros(q_nb, lat, lon, datum)   # w.r.t. the map axes (docs/conventions.md)
     v_body = frames.ned_velocity_to_body_flu(v_ned, q_nb)
     w_in = earth.earth_rate_ned(lat) + earth.transport_rate_ned(lat, h, v_ned)
     q_bn = att.quat_conj(q_nb)
@@ -414,7 +414,7 @@ class Initialiser:
         """``ref``: (ns, position ENU (3), q_xyzw (4), v_body_flu (3))."""
         ns, p, q, v = ref
         lat, lon, h = frames.map_to_geodetic(np.asarray(p, float), datum)
-        q_nb = frames.ros_to_q_nb(np.asarray(q, float))
+        q_nb = frames.map_ros_to_q_nb(np.asarray(q, float), lat, lon, datum)
         v_ned = frames.body_flu_velocity_to_ned(np.asarray(v, float), q_nb)
         self.description = f'reference message at stamp {ns} ns'
         return ns, InitialState(float(lat), float(lon), float(h), tuple(map(float, v_ned)),
