@@ -17,7 +17,7 @@ reference_grade: navigation
 seed: 1
 seed_policy: common
 # Gauss-Markov correlation time [s] of the injected biases and scale factors (0 = the grade file's
-# value, 1 h for the built-in grades).  The filter uses the same (ekf: correlation_time).
+# value, 1 h for the built-in grades).  The filter models the same (ekf_node correlation_time).
 correlation_time: 0.0
 
 # Chains run at once (0 = number of CPU cores); each has its own ROS_DOMAIN_ID from this range

@@ -116,3 +116,30 @@ def test_batch_cli_errors_are_one_line(tmp_path):
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2
     assert r.stderr.strip().count('\n') == 0 and 'no such file' in r.stderr
+
+
+def test_fast_conversion_equals_solution_to_ros_and_falls_back(bag, data, tmp_path, monkeypatch):
+    """to_trajectory's fast fields are the node's solution_to_ros fields bit for bit, and when the
+    node's conversion differs (simulated) the node's function itself is used."""
+    from gnss_ins_ekf import ekf_node
+    facts = X.bag_facts(bag, X.DEFAULTS['player'])
+    cfg = X.load_config(None)
+    ch = X.Chain(0, 'gwn', 'mems', 'mems', 'mems', 'mems', 1, 1)
+    keep, gyro, acc, _c = B.graft(data, 'gwn', 'mems', 1)
+    params, _ = X.ekf_params(ch, cfg, facts, tmp_path)
+    o = B.ekf_options(params)
+    ns, fwd, sm, g, st, _p = B.run_ekf(o, data, 'reference', data.imu_ns[keep], gyro, acc,
+                                       data.q_xyzw[keep], data.q_cov0[keep])
+    ros = ekf_node.solution_to_ros(sm.lat, sm.lon, sm.h, sm.v_ned, sm.q_nb, sm.std, g, st.datum, st.rate_var)
+    tr = B.to_trajectory(ns, sm, g, st, 's')
+    assert np.array_equal(tr.position, ros['position']) and np.array_equal(tr.orientation, ros['orientation'])
+    assert np.array_equal(tr.velocity, ros['twist_linear'])
+    real = ekf_node.solution_to_ros
+
+    def changed(*a):
+        out = real(*a)
+        out['position'] = out['position'] + 1.0
+        return out
+    monkeypatch.setattr(ekf_node, 'solution_to_ros', changed)
+    tr2 = B.to_trajectory(ns, sm, g, st, 's')
+    assert np.array_equal(tr2.position, ros['position'] + 1.0)

@@ -233,13 +233,33 @@ def run_ekf(o, data, init_mode, ns, gyro, acc, q, qc0, exact_stream=False):
     return k_ns, fwd, sm, rows[:, R_GYRO:R_GYRO + 3] if rows.size else np.zeros((0, 3)), st, 'stream'
 
 
-def to_trajectory(stamps, sol, gyro, st, name):
-    """The Odometry content the EKF node publishes (and the analyzer stores) for a Solution."""
+def _pose_twist(lat, lon, h, v_ned, q_nb, datum):
+    """The recorded fields of ``ekf_node.solution_to_ros`` (position, orientation, twist linear) by
+    the same ``frames`` calls, without the covariances the analyzer does not store (which take
+    three quarters of its time)."""
+    from gnss_ins_ekf import frames
+    return (frames.geodetic_to_map(lat, lon, h, datum), frames.q_nb_to_ros(q_nb),
+            frames.ned_velocity_to_body_flu(v_ned, q_nb))
+
+
+def to_trajectory(stamps, sol, gyro, st, name, probe=256):
+    """The Odometry content the EKF node publishes (and the analyzer stores) for a Solution.
+
+    ``ekf_node.solution_to_ros`` is the reference: on the first ``probe`` samples its output is
+    compared with :func:`_pose_twist`; when they are bit-identical the fast fields are used for the
+    whole solution, else (the node's conversion changed) ``solution_to_ros`` itself."""
     from gnss_ins_ekf.ekf_node import solution_to_ros
     from .nav_errors import Trajectory
-    ros = solution_to_ros(sol.lat, sol.lon, sol.h, sol.v_ned, sol.q_nb, sol.std, gyro, st.datum, st.rate_var)
-    return Trajectory(np.asarray(stamps, np.int64), ros['position'], ros['orientation'],
-                      ros['twist_linear'], name=name)
+    args = (sol.lat, sol.lon, sol.h, sol.v_ned, sol.q_nb)
+    k = slice(0, min(probe, len(sol)))
+    ros = solution_to_ros(*(a[k] for a in args), sol.std[k], gyro[k], st.datum, st.rate_var)
+    fast = _pose_twist(*(a[k] for a in args), st.datum)
+    if all(np.array_equal(x, ros[f]) for x, f in zip(fast, ('position', 'orientation', 'twist_linear'))):
+        pos, q, v = _pose_twist(*args, st.datum)
+    else:
+        ros = solution_to_ros(*args, sol.std, gyro, st.datum, st.rate_var)
+        pos, q, v = ros['position'], ros['orientation'], ros['twist_linear']
+    return Trajectory(np.asarray(stamps, np.int64), pos, q, v, name=name)
 
 
 # --- one chain -------------------------------------------------------------------------------------

@@ -414,11 +414,13 @@ def nominal_rate(facts):
 def ekf_params(chain, cfg, facts, log_dir):
     """ekf_node parameters of a chain (the node's parameter file, and what batch mode checks with
     the node's own ``check_params``): the filter grade, smoothing on, ``imu_rate`` = the bag's IMU
-    rate and ``init`` = ``reference`` when the bag has a reference (else ``parameters`` when
+    rate, ``correlation_time`` = the grafted errors' (the filter models what was injected) and
+    ``init`` = ``reference`` when the bag has a reference (else ``parameters`` when
     ``init_position`` is given, else ``auto_level``) unless set in ``ekf:``, the user's ``ekf:``
     overrides, and the summary file the counts are read from.  The input topic /imu/grafted is the
     node's default."""
-    p = {'grade': chain.filter_spec, 'smooth': True, 'imu_rate': nominal_rate(facts), 'publish_fix': False}
+    p = {'grade': chain.filter_spec, 'smooth': True, 'imu_rate': nominal_rate(facts), 'publish_fix': False,
+         'correlation_time': float(cfg['correlation_time'])}
     p.update(cfg['ekf'])
     p['grade'] = chain.filter_spec
     p['smooth'] = True
