@@ -126,3 +126,15 @@ def test_bad_parameters_are_one_line():
         mon.add('other', 0, [0, 0, 0], [0, 0, 0, 1], [0, 0, 0])
     with pytest.raises(L.LiveMonitorError, match='stamps'):
         mon.add('clean', [0, 1], [0, 0, 0], [0, 0, 0, 1], [0, 0, 0])
+
+
+def test_node_parameters_are_checked_without_ros():
+    from relacc_analyzer.live_monitor_node import ConfigError, check_params
+    c = check_params({})
+    assert c['clean_topic'] == '/ekf/clean/odometry' and c['period'] == 5.0 and c['datum_deg'] is None
+    assert check_params({'datum': [42.0, -71.0, 10.0]})['datum_deg'] == (42.0, -71.0, 10.0)
+    for bad, what in (({'qos': 'fast'}, 'qos'), ({'period': 0.0}, 'period'), ({'band': [1.0, 0.1]}, 'band'),
+                      ({'clean_topic': '/x', 'grafted_topic': '/x'}, 'same topic'),
+                      ({'min_clusters': 1}, 'min_clusters'), ({'datum': [95.0, 0.0, 0.0]}, 'datum')):
+        with pytest.raises(ConfigError, match=what):
+            check_params(bad)
