@@ -1279,8 +1279,6 @@ class _NodeRun:
         self.smoothed = (rosio.StreamPublisher(node, self.Odometry, TOPIC_SMOOTHED, rosio.DATA_QOS, ms)
                          if o['smooth'] else None)
         outs = [p for p in (self.odom, self.fix, self.smoothed) if p is not None]
-        for p in outs:
-            p._eos_pub()
         m = o['imu_model']
         log.info(f'filter: grade {m.name}, lever arm {[float(x) for x in o["config"].lever_arm]} m FRD, imu_rate '
                  f'{o["config"].imu_rate:g} Hz, cov_rate {o["config"].cov_rate:g} Hz, init {o["init"]}; '

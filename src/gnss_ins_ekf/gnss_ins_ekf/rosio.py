@@ -181,10 +181,6 @@ class StreamPublisher:
     def eos_subscription_count(self) -> int:
         return self._eos.get_subscription_count()
 
-    def _eos_pub(self):
-        """The eos publisher (exists from construction; kept for callers of the first version)."""
-        return self._eos
-
     def announce_end(self) -> None:
         """Publish the end-of-stream marker (count sent so far); latched for late joiners."""
         from std_msgs.msg import UInt64

@@ -486,10 +486,9 @@ def _run(args) -> int:
         in_qos, out_qos = (_qos(p[k], p['sensor_depth']) for k in ('input_qos', 'output_qos'))
         tracker = rosio.EosTracker(node, on_complete=lambda _n: done.__setitem__('input', True))
         out = rosio.StreamPublisher(node, Imu, p['output_topic'], out_qos, p['min_subs'])
-        out._eos_pub()                          # early, so eos subscriptions match early
         state['out_name'] = out.topic
 
-        publish = _lossless_publish(out, log)
+        publish = out.publish                   # StreamPublisher: retries a stalled write, never drops
 
         def handle(raw):
             res = core.process(raw)
@@ -626,34 +625,6 @@ def warm_up(grade) -> None:
     g.push(0.01, (0.0, 0.0, 0.0), (0.0, 0.0, 9.8))
 
 
-def _lossless_publish(out, log):
-    """``out.publish`` that never loses a message.
-
-    A RELIABLE + KEEP_ALL writer whose subscriber is slower than the input for longer than the DDS
-    ``max_blocking_time`` (Fast DDS: 100 ms) fails the write with "cannot publish data"; the sample
-    is then not queued, so it is written again (the stall back-pressures the input through its
-    own KEEP_ALL queue).  Gives up only when the context is shut down.
-    """
-    import rclpy
-    from rclpy._rclpy_pybind11 import RCLError
-    stalls = {'n': 0}
-
-    def publish(msg):
-        while True:
-            try:
-                out.publish(msg)
-                return
-            except RCLError:
-                if not rclpy.ok():
-                    raise
-                stalls['n'] += 1
-                if stalls['n'] in (1, 10, 100) or not stalls['n'] % 1000:
-                    log.warning(f'{out.topic}: subscriber stalled (publish blocked > DDS max_blocking_time, '
-                                f'{stalls["n"]} time(s) so far); retrying, nothing is dropped')
-                time.sleep(0.001)
-    return publish
-
-
 #: parameters of type double that also accept an integer on the command line (-p nominal_rate:=30)
 _FLOAT_PARAMS = tuple(k for k, (v, _d) in PARAMS.items() if isinstance(v, float))
 
@@ -675,7 +646,7 @@ def _declare(node, rosio) -> dict:
 def _forward_eos(out, p) -> bool:
     """Announce the output's end of stream once the subscribers' eos subscriptions matched; wait acks."""
     deadline = time.monotonic() + float(p['eos_wait'])
-    while time.monotonic() < deadline and out._eos.get_subscription_count() < out.subscription_count():
+    while time.monotonic() < deadline and out.eos_subscription_count() < out.subscription_count():
         time.sleep(0.02)
     out.announce_end()
     return out.wait_acked(float(p['ack_timeout']) or None)
