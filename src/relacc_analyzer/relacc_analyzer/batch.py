@@ -238,7 +238,7 @@ def _pose_twist(lat, lon, h, v_ned, q_nb, datum):
     the same ``frames`` calls, without the covariances the analyzer does not store (which take
     three quarters of its time)."""
     from gnss_ins_ekf import frames
-    return (frames.geodetic_to_map(lat, lon, h, datum), frames.q_nb_to_ros(q_nb),
+    return (frames.geodetic_to_map(lat, lon, h, datum), frames.q_nb_to_map_ros(q_nb, lat, lon, datum),
             frames.ned_velocity_to_body_flu(v_ned, q_nb))
 
 
