@@ -345,6 +345,49 @@ def propagate_cov(p, phi, q, t1):
     symmetrize(p)
 
 
+# --- IMU gaps --------------------------------------------------------------------------------------
+# A gap of length T is mechanized with the mean rates its increments give (ekf._bridge_gap).  Model
+# of what the unknown motion inside it does to the navigation error, calibrated on the synthetic
+# land-vehicle drive (4 drives x 10 min, 23400 gap placements per length from 0.05 s to 5 s,
+# clean increments, mean rates in ~1/imu_rate sub-steps, errors against the truth):
+# - position, per NED axis: the acceleration deviates from its mean by a linear trend
+#   ``a (2 t / T - 1)``, ``a ~ N(0, A^2)``, A = gap_accel_change (half the change across the gap),
+#   so ``dr(tau) = -a T^2 (u^2/2 - u^3/3)``, u = tau / T (end: ``-a T^2 / 6``).  The envelope of the
+#   measured errors inside the gap has exactly this shape in u; its maximum at the end is 0.13-0.36
+#   T^2 m, i.e. a = 0.8-2.2 m/s^2 -- 2.7 sigma with A = 0.8 m/s^2;
+# - velocity at the end (the deviation is zero-mean, so only its rotation during the gap is left):
+#   measured maximum 0.07 T^1.5 m/s -> sigma ``gap_vel_sigma T^1.5``, 0.03 m/s: 2.4 sigma;
+# - attitude at the end (the mean rotation is exact, what is left are non-commuting rotations):
+#   level axes measured 0.0014 T^1.5 rad (T >= 1 s, steeper below) -> ``gap_att_sigma T^1.5``,
+#   0.001 rad: 1.4 sigma; yaw needs rates about both level axes and is third order: measured
+#   3.6 mrad at T = 3 s, 17 mrad at 5 s -> ``gap_att_sigma T^3 / 8``: 1.1 sigma.
+# Velocity and attitude errors *inside* the gap are large (the mean rates are wrong there: 0.34 T
+# m/s, 0.07 T^2 rad in a turn) but vanish at its end; only the position enters a fix there.
+@njit(cache=True)
+def gap_pos_var_inside(tau, length, acc_change):
+    """Variance [m^2] of one NED position error component ``tau`` s into a gap of ``length`` s."""
+    u = tau / length
+    s = acc_change * length * length * (0.5 * u * u - u * u * u / 3.0)
+    return s * s
+
+
+@njit(cache=True)
+def gap_noise_end(p, length, acc_change, vel_sigma, att_sigma):
+    """Add to ``p`` (21, 21) the navigation error left at the end of a gap of ``length`` s
+    (independent components, per NED axis; model above)."""
+    t15 = length * math.sqrt(length)
+    for i in range(3):
+        sr = acc_change[i] * length * length / 6.0
+        sv = vel_sigma * t15
+        p[i, i] += sr * sr
+        p[3 + i, 3 + i] += sv * sv
+    sa = att_sigma * t15
+    sy = att_sigma * length * length * length / 8.0
+    p[6, 6] += sa * sa
+    p[7, 7] += sa * sa
+    p[8, 8] += sy * sy
+
+
 # --- GNSS position update ------------------------------------------------------------------------
 @njit(cache=True)
 def gnss_innovation(nav, c, lever, flat, flon, fh, dtb, z, la):
@@ -434,6 +477,78 @@ def gnss_update(p, la, z, r, gate, dx, pht, kk, s3, l3, t1):
                 + (kk[i, 0] * kr0 + kk[i, 1] * kr1 + kk[i, 2] * kr2)
     symmetrize(p)
     return 0, nis
+
+
+@njit(cache=True)
+def position_hph(p, la, a3):
+    """``a3`` (3, 3) = H P H^T of the position measurement (``H = [I3, 0, [la x], 0]``)."""
+    hn = np.zeros((3, 9))
+    for i in range(3):
+        hn[i, i] = 1.0
+    hn[0, 7] = -la[2]
+    hn[0, 8] = la[1]
+    hn[1, 6] = la[2]
+    hn[1, 8] = -la[0]
+    hn[2, 6] = -la[1]
+    hn[2, 7] = la[0]
+    for i in range(3):
+        for j in range(3):
+            s = 0.0
+            for m in range(9):
+                if hn[i, m] != 0.0:
+                    for q in range(9):
+                        s += hn[i, m] * p[m, q] * hn[j, q]
+            a3[i, j] = s
+    symmetrize(a3)
+
+
+@njit(cache=True)
+def nis_inflated(a3, r, z, lam, s3, l3):
+    """NIS ``z^T (lam A + R)^-1 z`` (inf if that matrix is not positive definite)."""
+    for i in range(3):
+        for j in range(3):
+            s3[i, j] = lam * a3[i, j] + r[i, j]
+    symmetrize(s3)
+    if not cholesky_inplace(s3, l3):
+        return math.inf
+    w = np.empty(3)
+    chol_solve_vec(l3, z, w)
+    return z[0] * w[0] + z[1] * w[1] + z[2] * w[2]
+
+
+@njit(cache=True)
+def gate_reset_factor(p, la, z, r, target, a3, s3, l3):
+    """Factor ``lam >= 1`` by which the navigation block of ``p`` must be scaled for the fix's NIS
+    to equal ``target``: the root of the decreasing ``z^T (lam H P H^T + R)^-1 z`` (bisection in
+    log lam over [1, 1e24], relative precision ~1e-12)."""
+    position_hph(p, la, a3)
+    if nis_inflated(a3, r, z, 1.0, s3, l3) <= target:
+        return 1.0
+    lo = 0.0
+    hi = 24.0 * math.log(10.0)
+    if nis_inflated(a3, r, z, math.exp(hi), s3, l3) > target:
+        return math.exp(hi)
+    for _ in range(64):
+        mid = 0.5 * (lo + hi)
+        if nis_inflated(a3, r, z, math.exp(mid), s3, l3) > target:
+            lo = mid
+        else:
+            hi = mid
+    return math.exp(hi)
+
+
+@njit(cache=True)
+def inflate_nav(p, lam):
+    """``p <- D p D`` with ``D = diag(sqrt(lam) I9, I12)``: the navigation block scaled by ``lam``,
+    its correlations with the sensor states kept (SPD is preserved)."""
+    sq = math.sqrt(lam)
+    n = p.shape[0]
+    for i in range(9):
+        for j in range(9):
+            p[i, j] *= lam
+        for j in range(9, n):
+            p[i, j] *= sq
+            p[j, i] *= sq
 
 
 @njit(cache=True)

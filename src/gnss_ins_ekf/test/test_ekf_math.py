@@ -16,8 +16,9 @@ from gnss_ins_ekf import earth
 from gnss_ins_ekf import strapdown as sd
 from gnss_ins_ekf.ekf_math import (E_PM, E_SAMPLE, E_SLOT, E_T, N_PACK, U_PP, U_U, W_EP, W_UP,
                                    accumulate_phi, apply_correction, build_fdt, cholesky_inplace,
-                                   correct_nav, gnss_innovation, gnss_update, pack_sym,
-                                   phi_to_record, process_noise, unpack_sym)
+                                   correct_nav, gap_noise_end, gap_pos_var_inside, gate_reset_factor,
+                                   gnss_innovation, gnss_update, inflate_nav, pack_sym,
+                                   phi_to_record, position_hph, process_noise, unpack_sym)
 from gnss_ins_ekf.smoother import rts_backward
 
 LAT0, LON0, H0 = np.radians(30.5), np.radians(114.3), 50.0
@@ -181,6 +182,63 @@ def test_joseph_update_vs_textbook():
     p2 = p.copy()
     st, nis2 = gnss_update(p2, la, z, r, nis_ref * 0.999, dx, *w)
     assert st == 1 and nis2 == pytest.approx(nis_ref) and np.array_equal(p2, p)
+
+
+def test_gate_reset_factor_inflation_and_hph():
+    """H P H^T vs numpy; the factor that brings the NIS to the target vs a root finder on the numpy
+    NIS; the inflation equals D P D (navigation block x lam, its sensor correlations x sqrt(lam))
+    and keeps P positive definite; a fix already inside the target needs no inflation."""
+    from scipy.optimize import brentq
+    rng = np.random.default_rng(5)
+    scale = np.r_[[0.02] * 3, [0.01] * 3, [1e-3] * 3, [1e-6] * 3, [1e-3] * 3, [1e-4] * 6]
+    p = _spd(rng, 21, scale)
+    la = np.array([0.136, -0.301, -0.184])
+    r = np.diag([4e-4, 4e-4, 1.6e-3])
+    h = _h_matrix(la)
+    a3, s3, l3 = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3))
+    position_hph(p, la, a3)
+    assert np.allclose(a3, h @ p @ h.T, rtol=1e-12, atol=0)
+    z = np.array([1.5, -2.0, 0.7])                        # metres off: NIS ~ 1e4
+    nis = lambda lam: z @ np.linalg.solve(lam * h @ p @ h.T + r, z)   # noqa: E731
+    lam = gate_reset_factor(p, la, z, r, 3.0, a3, s3, l3)
+    assert nis(1.0) > 1e3 and lam > 1.0
+    assert lam == pytest.approx(brentq(lambda x: nis(x) - 3.0, 1.0, 1e12, xtol=1e-12, rtol=1e-14), rel=1e-9)
+    assert gate_reset_factor(p, la, np.array([0.01, 0.0, 0.0]), r, 3.0, a3, s3, l3) == 1.0
+    d = np.diag(np.r_[np.full(9, np.sqrt(lam)), np.ones(12)])
+    q = p.copy()
+    inflate_nav(q, lam)
+    assert np.allclose(q, d @ p @ d, rtol=1e-13, atol=0)
+    assert np.linalg.eigvalsh(q).min() > 0
+    # after the inflation the update sees exactly the target NIS
+    w = [np.zeros((21, 3)), np.zeros((21, 3)), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((21, 21))]
+    st, nis1 = gnss_update(q, la, z, r, 21.1, np.zeros(21), *w)
+    assert st == 0 and nis1 == pytest.approx(3.0, rel=1e-9)
+
+
+def test_gap_model_vs_integrated_linear_trend():
+    """Position variance inside a gap: the acceleration deviation a (2 t / T - 1) integrated twice
+    numerically (fine trapezoid), for a = A; at the end a T^2 / 6.  The end-of-gap covariance adds
+    the documented diagonal and nothing else."""
+    length, acc = 3.0, 0.8
+    t = np.linspace(0.0, length, 300001)
+    dev = acc * (2 * t / length - 1)
+    dv = np.r_[0, np.cumsum(0.5 * (dev[1:] + dev[:-1]) * np.diff(t))]
+    dr = np.r_[0, np.cumsum(0.5 * (dv[1:] + dv[:-1]) * np.diff(t))]
+    assert abs(dv[-1]) < 1e-9                             # zero-mean deviation: no velocity error at the end
+    for tau in (0.1, 0.7, 1.5, 2.9, 3.0):
+        k = int(round(tau / length * (t.size - 1)))
+        assert np.sqrt(gap_pos_var_inside(tau, length, acc)) == pytest.approx(abs(dr[k]), rel=1e-6)
+    assert np.sqrt(gap_pos_var_inside(length, length, acc)) == pytest.approx(acc * length ** 2 / 6, rel=1e-12)
+    p = np.eye(21) * 1e-4
+    p[0, 5] = p[5, 0] = 1e-6
+    q = p.copy()
+    gap_noise_end(q, length, np.array([0.8, 0.8, 0.1]), 0.03, 1e-3)
+    add = np.zeros(21)
+    add[0:3] = (np.array([0.8, 0.8, 0.1]) * length ** 2 / 6) ** 2
+    add[3:6] = (0.03 * length ** 1.5) ** 2
+    add[6:8] = (1e-3 * length ** 1.5) ** 2
+    add[8] = (1e-3 * length ** 3 / 8) ** 2
+    assert np.allclose(q - p, np.diag(add), rtol=1e-12, atol=0)
 
 
 def test_innovation_with_lever_arm_exact_geometry():
