@@ -19,6 +19,15 @@ interval ``(t_prev, t]`` contains it, with the INS antenna position moved back t
 velocity (exact for the synthetic fixes on IMU stamps, and first order within one IMU interval
 otherwise).  Update: Joseph form, chi-square gate on the NIS, closed-loop feedback of all 21 states.
 
+IMU time gaps (an interval above ``gap_factor / imu_rate``; its increments hold the mean rates over
+the gap): bridged in sub-steps of about ``1 / imu_rate`` with covariance epochs on the grid, at the
+fixes inside the gap (each at its own time) and at the gap's end, where the navigation error that
+the unknown motion inside the gap may leave is added (``ekf_math`` "IMU gaps"; ``_bridge_gap``).
+Gate reset: after ``BadInputConfig.gate_reset_after`` consecutive gated fixes, the next fix that
+fails it is used with the navigation block of the covariance scaled so that its NIS is 3 (the
+filter, not a run of fixes, is then the likely outlier: e.g. a gap whose increments do not hold the
+mean rates).  Both are counted and reported once.
+
 Determinism: the whole state of the filter lives in a few arrays that one compiled kernel updates
 sample by sample; feeding the same inputs one at a time or in chunks of any size gives bit-identical
 numbers.  Stream contract (what a node must do): feed IMU samples and fixes in stamp order, a fix
@@ -43,37 +52,45 @@ from .attitude import q2dcm_into_nb
 from .ekf_math import (E_PM, E_SAMPLE, E_SENS, E_SLOT, E_T, G_NIS, G_RDIAG, G_STATUS, G_TFIX,
                        G_TSAMPLE, G_Z, GNSS_STATUS, N_PACK, O_DT, O_DTH, O_DVL, O_NAV, O_STD, O_T,
                        STATE_NAMES, U_EPOCH, U_PP, U_U, W_EP, W_GL, W_OUT, W_UP, accumulate_phi,
-                       apply_correction, build_fdt, cholesky_inplace, correct_nav, gnss_innovation,
-                       gnss_update,
+                       apply_correction, build_fdt, cholesky_inplace, correct_nav, gap_noise_end,
+                       gap_pos_var_inside, gate_reset_factor, gnss_innovation, gnss_update, inflate_nav,
                        pack_sym, phi_to_record, process_noise, propagate_cov)
 from .imu_model import ImuModel
 from .smoother import rts_backward, smooth_samples
 
 log = logging.getLogger(__name__)
-__all__ = ['EkfConfig', 'InitialState', 'GnssInsEkf', 'Solution', 'GnssLog', 'run', 'error_state', 'nees',
-           'COUNT_NAMES', 'GNSS_STATUS', 'STATE_NAMES']
+__all__ = ['EkfConfig', 'BadInputConfig', 'InitialState', 'GnssInsEkf', 'Solution', 'GnssLog', 'run',
+           'error_state', 'nees', 'COUNT_NAMES', 'GNSS_STATUS', 'STATE_NAMES']
 
 # --- counters (int64 array) ------------------------------------------------------------------------
 COUNT_NAMES = ('imu_received', 'imu_processed', 'imu_rejected_nonfinite', 'imu_rejected_nonpositive_dt',
                'imu_rejected_before_init', 'imu_gaps', 'gnss_received', 'gnss_used', 'gnss_gated',
                'gnss_bad_innovation_cov', 'gnss_late', 'gnss_nonfinite', 'gnss_after_end',
-               'gnss_cov_fallback', 'gnss_out_of_order', 'cov_not_pd', 'cov_epochs', 'update_epochs')
+               'gnss_cov_fallback', 'gnss_out_of_order', 'cov_not_pd', 'cov_epochs', 'update_epochs',
+               'gnss_gate_resets')
 C = {n: i for i, n in enumerate(COUNT_NAMES)}
 _C_RX, _C_PROC, _C_NONFIN, _C_NONPOS, _C_BEFORE, _C_GAPS = 0, 1, 2, 3, 4, 5
 _C_GUSED, _C_GGATED, _C_GBADS, _C_GLATE = 7, 8, 9, 10
-_C_NOTPD, _C_EPOCHS, _C_UPDEP = 15, 16, 17
+_C_NOTPD, _C_EPOCHS, _C_UPDEP, _C_RESETS = 15, 16, 17, 18
 # --- float state -----------------------------------------------------------------------------------
 _F_TPREV, _F_DTACC, _F_STARTED, _F_T0, _F_GRIDN, _F_GAPMAX, _F_GAPFIRST, _F_GAPDT = range(8)
 _F_STD = 8            # 9 values: sigma of dr, dv, phi at the latest covariance epoch
 _F_FORCE = 17         # force a covariance epoch at the next sample
 _F_FIRST_NONFIN, _F_FIRST_NONPOS, _F_FIRST_BEFORE = 18, 19, 20   # stamps of the first rejections
-W_FS = 21
+_F_GAPLEN, _F_GAPTAU = 21, 22   # length of the gap being bridged, time into it [s] (0: no gap)
+_F_NGATED = 23        # consecutive fixes rejected by the gate
+_F_FIRST_RESET, _F_RESET_LAMBDA = 24, 25   # stamp and inflation factor of the first gate reset
+_F_NEED = 26          # epoch/update rows the next sample needs (set when the kernel returns for room)
+W_FS = 27
 # --- configuration array ---------------------------------------------------------------------------
 _K_LEVER, _K_DTNOM, _K_GAPF, _K_PERIOD, _K_GATE = 0, 3, 4, 5, 6
 _K_DENS2 = 7          # VRW^2 (3), ARW^2 (3)
 _K_PSD = 13           # 12
 _K_INVTAU = 25        # 12
-W_CFG = 37
+_K_GAPACC = 37        # gap_accel_change (N, E, D) [m/s^2]
+_K_GAPVEL, _K_GAPATT = 40, 41   # gap_vel_sigma [m/s], gap_att_sigma [rad]
+_K_RESETN = 42        # gate_reset_after (0: never)
+W_CFG = 43
 # kernel return codes
 _RUN_DONE, _RUN_OUT_FULL, _RUN_EP_FULL, _RUN_UP_FULL, _RUN_GL_FULL = 0, 1, 2, 3, 4
 _EPS_T = 1e-9
@@ -97,6 +114,10 @@ def _epoch(x, sens, p, phi, fs, cnt, cfg, ti, t_before, sample, gq, ght, ep, fil
     process_noise(phi, scratch_c, cfg[_K_DENS2:_K_DENS2 + 6], cfg[_K_PSD:_K_PSD + 12], fs[_F_DTACC],
                   w21, wt, wq)
     propagate_cov(p, phi, wq, wt)
+    glen = fs[_F_GAPLEN]
+    inside = glen > 0.0 and fs[_F_GAPTAU] < glen - _EPS_T
+    if glen > 0.0 and not inside:
+        gap_noise_end(p, glen, cfg[_K_GAPACC:_K_GAPACC + 3], cfg[_K_GAPVEL], cfg[_K_GAPATT])
     for d in range(12):
         it = cfg[_K_INVTAU + d]
         if it > 0.0:
@@ -127,15 +148,36 @@ def _epoch(x, sens, p, phi, fs, cnt, cfg, ti, t_before, sample, gq, ght, ep, fil
             gnss_innovation(x, scratch_c, cfg[_K_LEVER:_K_LEVER + 3], gq[head, 1], gq[head, 2],
                             gq[head, 3], max(ti - tf, 0.0), z, la)
             r = gq[head, 4:13].reshape((3, 3))
+            if inside:
+                # a fix inside a gap: the position there also carries the error of the unknown
+                # motion up to that point of the gap, which the gap's end does not (yet) hold
+                r = r.copy()
+                for i in range(3):
+                    r[i, i] += gap_pos_var_inside(fs[_F_GAPTAU], glen, cfg[_K_GAPACC + i])
+                    g[G_RDIAG + i] = r[i, i]
             st, nis = gnss_update(p, la, z, r, cfg[_K_GATE], dx, pht, kk, s3, l3, wt)
+            nreset = cfg[_K_RESETN]
+            if st == 1 and nreset > 0.0 and fs[_F_NGATED] >= nreset:
+                # gate reset: after nreset consecutive gated fixes the filter, not the fixes, is
+                # the likely culprit; scale the navigation covariance so that this fix's NIS is
+                # the 3-dof mean (or half the gate) and use it
+                lam = gate_reset_factor(p, la, z, r, min(3.0, 0.5 * cfg[_K_GATE]), np.empty((3, 3)), s3, l3)
+                inflate_nav(p, lam)
+                cnt[_C_RESETS] += 1
+                if cnt[_C_RESETS] == 1:
+                    fs[_F_FIRST_RESET] = tf
+                    fs[_F_RESET_LAMBDA] = lam
+                st, nis = gnss_update(p, la, z, r, cfg[_K_GATE], dx, pht, kk, s3, l3, wt)
             if st == 0:
                 apply_correction(x, sens, dx)
                 for i in range(21):
                     u[i] += dx[i]
                 nupd += 1
                 cnt[_C_GUSED] += 1
+                fs[_F_NGATED] = 0.0
             elif st == 1:
                 cnt[_C_GGATED] += 1
+                fs[_F_NGATED] += 1.0
             else:
                 cnt[_C_GBADS] += 1
         else:
@@ -196,6 +238,56 @@ def _write_out(row, ti, x, fs, dthc, dvc, dt):
 
 
 @njit(cache=True)
+def _bridge_gap(x, sens, p, phi, fs, cnt, cfg, ti, t_before, dt, dthc, dvc, sample, gq, ght,
+                ep, fills, bases, up, gl, w, fn, decay, tmp9, sth, sdv):
+    """Propagate over an IMU gap ``(t_before, ti]`` whose compensated increments are ``dthc``, ``dvc``.
+
+    The increments of a gap give only the mean angular rate and specific force over it.  The gap
+    is mechanized in ``m = round(dt imu_rate)`` equal sub-steps with those mean rates: a single
+    step would integrate the position with the trapezoid and rotate the velocity increment once
+    over the whole gap (after 3 s in a turn: metres of position and 1.4 m/s of velocity error on
+    the synthetic drive, against 3 m and 0.25 m/s in sub-steps); the sub-steps also build the
+    transition matrix with the changing ``F`` and leave the two-sample memory with an increment of
+    the nominal length (the next sample's coning/sculling terms compare equal intervals).
+    Covariance epochs fall on the grid and on the fixes inside the gap (a fix is processed at the
+    sub-step that contains it, its variance increased by ``ekf_math.gap_pos_var_inside``: the
+    velocity and attitude there are off by the unknown motion, which the end of the gap no longer
+    shows), and always at the gap's end, where ``ekf_math.gap_noise_end`` adds the error the
+    unknown motion leaves.  The model and its calibration: ``ekf_math``, "IMU gaps"."""
+    c = w[0]
+    per = cfg[_K_PERIOD]
+    m = max(1, int(round(dt / cfg[_K_DTNOM])))
+    h = dt / m
+    for a in range(3):
+        sth[a] = dthc[a] / m
+        sdv[a] = dvc[a] / m
+    for d in range(12):
+        decay[d] = math.exp(-h * cfg[_K_INVTAU + d])
+    fs[_F_GAPLEN] = dt
+    tb = t_before
+    for k in range(1, m + 1):
+        tk = ti if k == m else t_before + k * h
+        sd.ins_step_nb(x, sth, sdv, h)
+        q2dcm_into_nb(x[6:10], c)
+        build_fdt(x[0], x[2], x[3], x[4], x[5], c, sth, sdv, h, sens, fn)
+        accumulate_phi(phi, fn, decay, tmp9)
+        fs[_F_DTACC] += h
+        fs[_F_GAPTAU] = dt if k == m else k * h
+        due = k == m
+        if ght[0] < ght[1] and gq[ght[0], 0] <= tk + _EPS_T:
+            due = True
+        if per > 0.0 and tk >= fs[_F_GRIDN] * per - _EPS_T:
+            due = True
+        if due:
+            _epoch(x, sens, p, phi, fs, cnt, cfg, tk, tb, sample, gq, ght, ep, fills, bases, up, gl, w)
+        tb = tk
+    fs[_F_TPREV] = ti
+    fs[_F_FORCE] = 0.0
+    fs[_F_GAPLEN] = 0.0
+    fs[_F_GAPTAU] = 0.0
+
+
+@njit(cache=True)
 def _forward_kernel(x, sens, p, phi, fs, cnt, cfg, gaps, t, dth, dvl, i0, gq, ght,
                     out, ep, up, gl, fills, bases):
     """Process IMU samples ``i0..`` of the chunk until done or an output block is full.
@@ -210,19 +302,33 @@ def _forward_kernel(x, sens, p, phi, fs, cnt, cfg, gaps, t, dth, dvl, i0, gq, gh
     decay = np.empty(12)
     dthc = np.empty(3)
     dvc = np.empty(3)
+    sth = np.empty(3)
+    sdv = np.empty(3)
     dt_nom = cfg[_K_DTNOM]
     gap_lim = cfg[_K_GAPF] * dt_nom
     per = cfg[_K_PERIOD]
     for i in range(i0, n):
+        ti = t[i]
+        # room for this sample's records: a gap sample may hold an epoch at every grid time and
+        # every fix inside the gap (checked before any state changes, so a retry is exact)
+        need = 1
+        tp = fs[_F_TPREV] if fs[_F_STARTED] != 0.0 else fs[_F_T0]
+        if math.isfinite(ti) and math.isfinite(tp) and ti - tp > gap_lim:
+            need = int((ti - tp) / per) + 2 if per > 0.0 else 1
+            j = ght[0]
+            while j < ght[1] and gq[j, 0] <= ti + _EPS_T:
+                need += 1
+                j += 1
         if fills[0] >= out.shape[0]:
             return i, _RUN_OUT_FULL
-        if fills[1] >= ep.shape[0]:
+        if ep.shape[0] - fills[1] < need:
+            fs[_F_NEED] = need
             return i, _RUN_EP_FULL
-        if fills[2] >= up.shape[0]:
+        if up.shape[0] - fills[2] < need:
+            fs[_F_NEED] = need
             return i, _RUN_UP_FULL
         if gl.shape[0] - fills[3] < ght[1] - ght[0] + 1:
             return i, _RUN_GL_FULL
-        ti = t[i]
         cnt[_C_RX] += 1
         ok = math.isfinite(ti)
         for a in range(3):
@@ -273,6 +379,9 @@ def _forward_kernel(x, sens, p, phi, fs, cnt, cfg, gaps, t, dth, dvl, i0, gq, gh
             if cnt[_C_NONPOS] == 1:
                 fs[_F_FIRST_NONPOS] = ti
             continue
+        for a in range(3):
+            dthc[a] = (dth[i, a] - sens[a] * dt) / (1.0 + sens[6 + a])
+            dvc[a] = (dvl[i, a] - sens[3 + a] * dt) / (1.0 + sens[9 + a])
         if dt > gap_lim:
             cnt[_C_GAPS] += 1
             if cnt[_C_GAPS] == 1:
@@ -283,10 +392,12 @@ def _forward_kernel(x, sens, p, phi, fs, cnt, cfg, gaps, t, dth, dvl, i0, gq, gh
             if k < gaps.shape[0]:
                 gaps[k, 0] = ti
                 gaps[k, 1] = dt
-            x[16] = 0.0                      # no two-sample correction across a gap
-        for a in range(3):
-            dthc[a] = (dth[i, a] - sens[a] * dt) / (1.0 + sens[6 + a])
-            dvc[a] = (dvl[i, a] - sens[3 + a] * dt) / (1.0 + sens[9 + a])
+            _bridge_gap(x, sens, p, phi, fs, cnt, cfg, ti, t_before, dt, dthc, dvc, sample, gq, ght,
+                        ep, fills, bases, up, gl, w, fn, decay, tmp9, sth, sdv)
+            _write_out(out[fills[0]], ti, x, fs, dthc, dvc, dt)
+            fills[0] += 1
+            cnt[_C_PROC] += 1
+            continue
         sd.ins_step_nb(x, dthc, dvc, dt)
         q2dcm_into_nb(x[6:10], c)
         build_fdt(x[0], x[2], x[3], x[4], x[5], c, dthc, dvc, dt, sens, fn)
@@ -327,13 +438,14 @@ class EkfConfig:
     """Filter parameters (the keys of ``config/ekf.yaml``; SI units, body FRD, NED).
 
     lever_arm: IMU -> GNSS antenna [m], FRD.  imu_rate [Hz]: nominal rate (gap detection: an interval
-    above ``gap_factor / imu_rate`` is a gap, reported and propagated with its actual length; the
-    initial sample's interval).  cov_rate [Hz]: covariance epochs on the grid ``k / cov_rate`` (0:
-    only at GNSS fixes) -- the covariance is propagated, and the smoother stores, at those epochs.
-    gnss_sigma_ned [m]: fix sigma used when a fix has no valid covariance.  gate_probability: chi-square
-    gate of the 3-dof NIS (1.0 disables it).  init_*_std: initial 1-sigma of the nav errors (position
-    [m], velocity [m/s], attitude [rad] roll/pitch/yaw-like NED axes); the sensor states start at the
-    model's steady-state sigma times ``init_sensor_std_scale``.
+    above ``gap_factor / imu_rate`` is a gap, reported and bridged in sub-steps of about
+    ``1 / imu_rate``, see :class:`BadInputConfig`; the initial sample's interval).  cov_rate [Hz]:
+    covariance epochs on the grid ``k / cov_rate`` (0: only at GNSS fixes) -- the covariance is
+    propagated, and the smoother stores, at those epochs.  gnss_sigma_ned [m]: fix
+    sigma used when a fix has no valid covariance.  gate_probability: chi-square gate of the 3-dof
+    NIS (1.0 disables it; gate reset: :class:`BadInputConfig`).  init_*_std: initial 1-sigma of
+    the nav errors (position [m], velocity [m/s], attitude [rad] roll/pitch/yaw-like NED axes); the
+    sensor states start at the model's steady-state sigma times ``init_sensor_std_scale``.
     """
     lever_arm: tuple = (0.0, 0.0, 0.0)
     imu_rate: float = 200.0
@@ -404,6 +516,45 @@ class EkfConfig:
             return math.inf
         from scipy.stats import chi2
         return float(chi2.ppf(self.gate_probability, 3))
+
+
+@dataclasses.dataclass(frozen=True)
+class BadInputConfig:
+    """How the filter bridges IMU gaps and recovers from a run of gated fixes (SI units, NED).
+
+    An IMU gap of T seconds (an interval above ``EkfConfig.gap_factor / imu_rate``; its increments
+    give only the mean rates over it) is mechanized in sub-steps; the unknown motion inside it is
+    modelled by (``ekf_math``, "IMU gaps"): gap_accel_change [m/s^2, N, E, D] 1-sigma of half the
+    change of the acceleration across the gap (position error ``A T^2 / 6`` at its end, and the
+    matching error at every fix inside it); gap_vel_sigma [m/s], gap_att_sigma [rad]: velocity and
+    level-attitude error at the end of a 1-s gap (``sigma T^1.5``; yaw ``gap_att_sigma T^3 / 8``).
+    The defaults cover the worst case measured on the synthetic land-vehicle drive (accelerations
+    to 2.5 m/s^2, turns to 0.5 rad/s) at <= 2.7 sigma; raise them for a more agile vehicle.
+
+    gate_reset_after: after this many consecutive fixes rejected by the chi-square gate, the next
+    fix that fails it is used anyway, with the navigation block of the covariance scaled so that its
+    NIS is 3 (a *gate reset*: counted as ``gnss_gate_resets``, reported once; 0 disables it).
+
+    Kept apart from :class:`EkfConfig` because every EkfConfig field is an ekf_node parameter that
+    config/ekf.yaml and config/ekf_node.yaml must list.
+    """
+    gap_accel_change: tuple = (0.8, 0.8, 0.1)
+    gap_vel_sigma: float = 0.03
+    gap_att_sigma: float = 1.0e-3
+    gate_reset_after: int = 5
+
+    def __post_init__(self):
+        a = _vec3('BadInputConfig.gap_accel_change', self.gap_accel_change)
+        if a.min() < 0.0:
+            raise ValueError(f'BadInputConfig.gap_accel_change: must be >= 0, got {self.gap_accel_change!r}')
+        object.__setattr__(self, 'gap_accel_change', tuple(float(v) for v in a))
+        for f in ('gap_vel_sigma', 'gap_att_sigma'):
+            v = getattr(self, f)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f'BadInputConfig.{f}: must be a finite number >= 0, got {v!r}')
+        v = self.gate_reset_after
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+            raise ValueError(f'BadInputConfig.gate_reset_after: must be an integer >= 0 (0 = never), got {v!r}')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -520,11 +671,15 @@ class GnssInsEkf:
     input, then ``smooth()``.  ``last`` is the latest forward solution row (for a node's output).
     """
 
-    def __init__(self, imu, init, config=EkfConfig(), expected_samples=65536, expected_duration=None):
+    def __init__(self, imu, init, config=EkfConfig(), expected_samples=65536, expected_duration=None,
+                 bad_input=BadInputConfig()):
         if not isinstance(imu, ImuModel):
             raise ValueError(f'GnssInsEkf: imu must be an ImuModel, got {type(imu).__name__}')
+        if not isinstance(bad_input, BadInputConfig):
+            raise ValueError(f'GnssInsEkf: bad_input must be a BadInputConfig, got {type(bad_input).__name__}')
         self.imu = imu
         self.config = config
+        self.bad_input = bad_input
         self.init = init
         cfg = np.zeros(W_CFG)
         cfg[_K_LEVER:_K_LEVER + 3] = config.lever_arm
@@ -537,6 +692,10 @@ class GnssInsEkf:
         cfg[_K_PSD:_K_PSD + 12] = imu.sensor_psd()
         tau = imu.sensor_tau()
         cfg[_K_INVTAU:_K_INVTAU + 12] = np.where(np.isfinite(tau), 1.0 / np.where(np.isfinite(tau), tau, 1.0), 0.0)
+        cfg[_K_GAPACC:_K_GAPACC + 3] = bad_input.gap_accel_change
+        cfg[_K_GAPVEL] = bad_input.gap_vel_sigma
+        cfg[_K_GAPATT] = bad_input.gap_att_sigma
+        cfg[_K_RESETN] = bad_input.gate_reset_after
         self._cfg = cfg
         self._inv_tau = np.ascontiguousarray(cfg[_K_INVTAU:_K_INVTAU + 12])
         q = np.asarray(init.q_nb, dtype=np.float64)
@@ -559,6 +718,7 @@ class GnssInsEkf:
         self._fs = np.zeros(W_FS)
         self._fs[_F_T0] = math.nan if init.t is None else float(init.t)
         self._fs[_F_FIRST_NONFIN:_F_FIRST_BEFORE + 1] = math.nan
+        self._fs[_F_FIRST_RESET] = math.nan
         self._cnt = np.zeros(len(COUNT_NAMES), dtype=np.int64)
         self._gaps = np.zeros((100, 2))
         self._fills = np.zeros(4, dtype=np.int64)
@@ -678,6 +838,8 @@ class GnssInsEkf:
             j = code - 1
             store = (self._out, self._ep, self._up, self._gl)[j]
             rows = max(self._rows[j], 2 * int(self._ght[1] - self._ght[0]) + 2) if j == 3 else self._rows[j]
+            rows = max(rows, int(self._fs[_F_NEED]))
+            self._fs[_F_NEED] = 0.0
             store.roll(int(self._fills[j]), max(rows, 1024))
             self._bases[j] += self._fills[j]
             self._fills[j] = 0
@@ -696,7 +858,13 @@ class GnssInsEkf:
                                           f'state time t={float(fs[_F_T0])!r}, rejected')
         if c[_C_GAPS]:
             self._warn_once('imu_gap', f'IMU time gap of {fs[_F_GAPDT]:.6g} s ending at t={float(fs[_F_GAPFIRST])!r} '
-                                       f'(nominal {1.0 / self.config.imu_rate:.6g} s): propagated over the gap')
+                                       f'(nominal {1.0 / self.config.imu_rate:.6g} s): bridged in sub-steps, '
+                                       f'covariance inflated for the unknown motion inside it')
+        if c[_C_RESETS]:
+            self._warn_once('gate_reset', f'GNSS fix at t={float(fs[_F_FIRST_RESET])!r}: '
+                                          f'{self.bad_input.gate_reset_after} consecutive fixes failed the '
+                                          f'chi-square gate; navigation covariance scaled by '
+                                          f'{fs[_F_RESET_LAMBDA]:.3g} and the fix used (gate reset)')
         if c[_C_NOTPD]:
             self._warn_once('cov', 'EKF covariance lost positive definiteness; repaired')
 
@@ -866,7 +1034,8 @@ def _finish_epoch(x, sens, p, phi, fs, cnt, cfg, gq, ght, ep, up, gl, fills, bas
     ght[0] = h0
 
 
-def run(t, dtheta, dvel, gnss, imu, init, config=EkfConfig(), smooth=True, with_cov=True):
+def run(t, dtheta, dvel, gnss, imu, init, config=EkfConfig(), smooth=True, with_cov=True,
+        bad_input=BadInputConfig()):
     """Batch run over arrays: returns ``(filter, forward Solution, smoothed Solution or None)``.
 
     ``gnss``: ``(t, lat, lon, h, cov_ned)`` with cov_ned (N, 3, 3), sigmas (N, 3) or None.  The
@@ -874,7 +1043,7 @@ def run(t, dtheta, dvel, gnss, imu, init, config=EkfConfig(), smooth=True, with_
     """
     t = np.asarray(t, dtype=np.float64)
     dur = float(t[-1] - t[0]) if t.shape[0] > 1 else 1.0
-    f = GnssInsEkf(imu, init, config, expected_samples=t.shape[0], expected_duration=dur)
+    f = GnssInsEkf(imu, init, config, expected_samples=t.shape[0], expected_duration=dur, bad_input=bad_input)
     if gnss is not None:
         gt, glat, glon, gh, gcov = gnss
         f.add_gnss_arrays(gt, glat, glon, gh, gcov)
