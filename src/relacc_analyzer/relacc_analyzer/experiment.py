@@ -843,7 +843,8 @@ def run_ros(chains, cfg, facts, out, jobs, progress=True):
         raise
     finally:
         pool.release_all()
-    return records
+    order = {c.name: c.index for c in chains}
+    return sorted(records, key=lambda r: order[r['name']])
 
 
 def chain_record(chain, domain, started, duration, counts, status, node_info):
