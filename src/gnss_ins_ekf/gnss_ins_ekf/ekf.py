@@ -238,6 +238,27 @@ def _write_out(row, ti, x, fs, dthc, dvc, dt):
 
 
 @njit(cache=True)
+def _step(x, sens, phi, fs, cfg, c, th, dv, h, fn, decay, tmp9):
+    """One mechanization step over ``h`` with the compensated increments ``th``, ``dv`` and its
+    factor of the transition matrix; ``c`` receives C_nb of the new attitude."""
+    sd.ins_step_nb(x, th, dv, h)
+    q2dcm_into_nb(x[6:10], c)
+    build_fdt(x[0], x[2], x[3], x[4], x[5], c, th, dv, h, sens, fn)
+    for d in range(12):
+        decay[d] = math.exp(-h * cfg[_K_INVTAU + d])
+    accumulate_phi(phi, fn, decay, tmp9)
+    fs[_F_DTACC] += h
+
+
+@njit(cache=True)
+def _epoch_due(fs, gq, ght, tk, per):
+    """A covariance epoch is due at ``tk``: a queued fix at or before it, or a grid time."""
+    if ght[0] < ght[1] and gq[ght[0], 0] <= tk + _EPS_T:
+        return True
+    return per > 0.0 and tk >= fs[_F_GRIDN] * per - _EPS_T
+
+
+@njit(cache=True)
 def _bridge_gap(x, sens, p, phi, fs, cnt, cfg, ti, t_before, dt, dthc, dvc, sample, gq, ght,
                 ep, fills, bases, up, gl, w, fn, decay, tmp9, sth, sdv):
     """Propagate over an IMU gap ``(t_before, ti]`` whose compensated increments are ``dthc``, ``dvc``.
@@ -254,31 +275,19 @@ def _bridge_gap(x, sens, p, phi, fs, cnt, cfg, ti, t_before, dt, dthc, dvc, samp
     velocity and attitude there are off by the unknown motion, which the end of the gap no longer
     shows), and always at the gap's end, where ``ekf_math.gap_noise_end`` adds the error the
     unknown motion leaves.  The model and its calibration: ``ekf_math``, "IMU gaps"."""
-    c = w[0]
     per = cfg[_K_PERIOD]
     m = max(1, int(round(dt / cfg[_K_DTNOM])))
     h = dt / m
     for a in range(3):
         sth[a] = dthc[a] / m
         sdv[a] = dvc[a] / m
-    for d in range(12):
-        decay[d] = math.exp(-h * cfg[_K_INVTAU + d])
     fs[_F_GAPLEN] = dt
     tb = t_before
     for k in range(1, m + 1):
         tk = ti if k == m else t_before + k * h
-        sd.ins_step_nb(x, sth, sdv, h)
-        q2dcm_into_nb(x[6:10], c)
-        build_fdt(x[0], x[2], x[3], x[4], x[5], c, sth, sdv, h, sens, fn)
-        accumulate_phi(phi, fn, decay, tmp9)
-        fs[_F_DTACC] += h
+        _step(x, sens, phi, fs, cfg, w[0], sth, sdv, h, fn, decay, tmp9)
         fs[_F_GAPTAU] = dt if k == m else k * h
-        due = k == m
-        if ght[0] < ght[1] and gq[ght[0], 0] <= tk + _EPS_T:
-            due = True
-        if per > 0.0 and tk >= fs[_F_GRIDN] * per - _EPS_T:
-            due = True
-        if due:
+        if k == m or _epoch_due(fs, gq, ght, tk, per):
             _epoch(x, sens, p, phi, fs, cnt, cfg, tk, tb, sample, gq, ght, ep, fills, bases, up, gl, w)
         tb = tk
     fs[_F_TPREV] = ti
@@ -398,20 +407,9 @@ def _forward_kernel(x, sens, p, phi, fs, cnt, cfg, gaps, t, dth, dvl, i0, gq, gh
             fills[0] += 1
             cnt[_C_PROC] += 1
             continue
-        sd.ins_step_nb(x, dthc, dvc, dt)
-        q2dcm_into_nb(x[6:10], c)
-        build_fdt(x[0], x[2], x[3], x[4], x[5], c, dthc, dvc, dt, sens, fn)
-        for d in range(12):
-            decay[d] = math.exp(-dt * cfg[_K_INVTAU + d])
-        accumulate_phi(phi, fn, decay, tmp9)
+        _step(x, sens, phi, fs, cfg, c, dthc, dvc, dt, fn, decay, tmp9)
         fs[_F_TPREV] = ti
-        fs[_F_DTACC] += dt
-        due = fs[_F_FORCE] != 0.0
-        if ght[0] < ght[1] and gq[ght[0], 0] <= ti + _EPS_T:
-            due = True
-        if per > 0.0 and ti >= fs[_F_GRIDN] * per - _EPS_T:
-            due = True
-        if due:
+        if fs[_F_FORCE] != 0.0 or _epoch_due(fs, gq, ght, ti, per):
             fs[_F_FORCE] = 0.0
             _epoch(x, sens, p, phi, fs, cnt, cfg, ti, t_before, sample, gq, ght, ep, fills, bases, up, gl, w)
         _write_out(out[fills[0]], ti, x, fs, dthc, dvc, dt)
