@@ -1055,7 +1055,7 @@ def main(argv=None):
         signal.signal(signal.SIGTERM, old_term)
     print(ratio_tables_text(out))
     say(f'paper check: {doc.get("paper_check")}')
-    say(f'report: {out / "report.md"}')
+    say(f'report: {(out / "report.md").resolve()}')
     say(f'done in {_fmt_s(doc["timing"]["total_s"])} (runs {_fmt_s(doc["timing"]["runs_s"])}, report '
         f'{_fmt_s(doc["timing"]["report_s"])})')
     return 0
