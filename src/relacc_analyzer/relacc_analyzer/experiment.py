@@ -293,13 +293,10 @@ def bag_facts(bag, player_cfg):
     """What the experiment needs to know of the bag, checked before any process starts: topics, IMU
     count and rate, whether it has a reference; the player's own planning (same errors as the node)."""
     from graft_imu.bagio import BagError, BagReader
-    from graft_imu.player_node import PlanError, plan_playback
-    p = {k: v for k, v in player_cfg.items() if k in ('rate', 'start', 'end', 'imu_topic', 'gnss_topic',
-                                                        'reference_topic')}
-    p['bag'] = str(bag)
+    from graft_imu.player_node import PlanError
+    from .batch import plan as plan_of
     try:
-        with BagReader(bag) as reader:
-            plan = plan_playback(reader, p)
+        plan = plan_of(bag, player_cfg)
     except (BagError, PlanError) as exc:
         raise ExperimentError(str(exc)) from None
     imu = plan.roles['imu']
