@@ -143,3 +143,23 @@ def test_fast_conversion_equals_solution_to_ros_and_falls_back(bag, data, tmp_pa
     monkeypatch.setattr(ekf_node, 'solution_to_ros', changed)
     tr2 = B.to_trajectory(ns, sm, g, st, 's')
     assert np.array_equal(tr2.position, ros['position'] + 1.0)
+
+
+def test_a_dying_worker_is_reported_not_waited_for(bag, tmp_path, monkeypatch):
+    import os
+    import signal
+    import time
+    cfg = X.load_config(None, {'classes': ['awn', 'all'], 'grades': ['tactical']})
+    facts = X.bag_facts(bag, cfg['player'])
+    chains = X.plan_chains(cfg)
+    real = B.run_chain
+
+    def dies_on_awn(data, chain, *a, **k):
+        if chain.error_class == 'awn':
+            os.kill(os.getpid(), signal.SIGKILL)
+        return real(data, chain, *a, **k)
+    monkeypatch.setattr(B, 'run_chain', dies_on_awn)
+    t0 = time.monotonic()
+    with pytest.raises(X.ChainFailure, match='a worker process died .* while running .*tactical-awn'):
+        B.run_chains(chains, cfg, facts, tmp_path, progress=False, jobs=2)
+    assert time.monotonic() - t0 < 60

@@ -345,13 +345,31 @@ def run_chains(chains, cfg, facts, out, progress=True, jobs=None, exact_stream=F
                 X.say(f'batch run {k + 1}/{total} {chains[k].name} done in {records[k]["duration_s"]:.1f} s')
         return records
     _DATA = data
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+    ex = ProcessPoolExecutor(min(jobs, total), mp_context=multiprocessing.get_context('fork'))
     try:
-        ctx = multiprocessing.get_context('fork')
-        with ctx.Pool(min(jobs, total)) as pool:
-            for k, rec in enumerate(pool.imap(_worker, todo)):
-                records[k] = rec
-                if progress:
-                    X.say(f'batch run {k + 1}/{total} {chains[k].name} done in {rec["duration_s"]:.1f} s')
+        futures = [ex.submit(_worker, a) for a in todo]
+        for k, fut in enumerate(futures):
+            try:
+                records[k] = fut.result()
+            except BrokenProcessPool:
+                # a worker died (killed, out of memory): say so instead of waiting for its result
+                lost = [chains[i].name for i, f in enumerate(futures)
+                        if not (f.done() and not f.cancelled() and f.exception() is None)]
+                raise X.ChainFailure(chains[k], 'batch worker', 'batch: a worker process died (killed or '
+                                     f'out of memory) while running {" or ".join(lost)}') from None
+            if progress:
+                X.say(f'batch run {k + 1}/{total} {chains[k].name} done in {records[k]["duration_s"]:.1f} s')
     finally:
+        # never wait on a worker that does not exit: give them 10 s, then terminate
+        procs = list((getattr(ex, '_processes', None) or {}).values())
+        ex.shutdown(wait=False, cancel_futures=True)
+        deadline = time.monotonic() + 10.0
+        for p in procs:
+            p.join(max(0.0, deadline - time.monotonic()))
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
         _DATA = None
     return records
