@@ -31,7 +31,6 @@ Chains run in ``jobs`` worker processes (fork: the bag is read once, before the 
 from __future__ import annotations
 
 import dataclasses
-import math
 import multiprocessing
 import os
 import struct

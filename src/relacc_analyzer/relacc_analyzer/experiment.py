@@ -58,7 +58,6 @@ import datetime
 import errno
 import fcntl
 import json
-import math
 import os
 import platform
 import re
