@@ -497,12 +497,12 @@ def spin_until(node, done: Callable[[], bool], executor=None, timeout_s: float |
             ex.shutdown()
 
 
-def declare_parameters(node, spec: dict[str, tuple[Any, str]]) -> dict[str, Any]:
+def declare_parameters(node, spec: dict[str, tuple[Any, str]], error_code: int = 1) -> dict[str, Any]:
     """Declare parameters ``{name: (default, description)}`` and return their values.
 
     A default of ``None`` declares a dynamically typed parameter (read as whatever was given,
     ``None`` when unset).  A float parameter also accepts an integer (``-p rate:=1``).  Values of
-    the wrong type raise NodeError naming the parameter.
+    the wrong type raise NodeError naming the parameter (exit code ``error_code``).
     """
     from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.exceptions import InvalidParameterTypeException, ParameterUninitializedException
@@ -515,12 +515,12 @@ def declare_parameters(node, spec: dict[str, tuple[Any, str]]) -> dict[str, Any]
                                    ParameterDescriptor(description=desc, dynamic_typing=dynamic))
             value = node.get_parameter(pname).value
         except InvalidParameterTypeException as err:
-            raise NodeError(f'parameter {pname}: {" ".join(str(err).split())}') from None
+            raise NodeError(f'parameter {pname}: {" ".join(str(err).split())}', error_code) from None
         except ParameterUninitializedException:
             value = None
         if is_float:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise NodeError(f'parameter {pname}: expected a number, got {value!r}')
+                raise NodeError(f'parameter {pname}: expected a number, got {value!r}', error_code)
             value = float(value)
         out[pname] = value
     return out

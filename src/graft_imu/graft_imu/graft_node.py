@@ -625,22 +625,8 @@ def warm_up(grade) -> None:
     g.push(0.01, (0.0, 0.0, 0.0), (0.0, 0.0, 9.8))
 
 
-#: parameters of type double that also accept an integer on the command line (-p nominal_rate:=30)
-_FLOAT_PARAMS = tuple(k for k, (v, _d) in PARAMS.items() if isinstance(v, float))
-
-
 def _declare(node, rosio) -> dict:
-    spec = {k: ((None, d) if k in _FLOAT_PARAMS else (v, d)) for k, (v, d) in PARAMS.items()}
-    p = rosio.declare_parameters(node, spec)
-    for k in _FLOAT_PARAMS:
-        v = p[k]
-        if v is None:
-            p[k] = PARAMS[k][0]
-        elif isinstance(v, int) and not isinstance(v, bool):
-            p[k] = float(v)
-        elif not isinstance(v, float):
-            raise rosio.NodeError(f'parameter {k}: expected a number, got {v!r}', code=2)
-    return p
+    return rosio.declare_parameters(node, PARAMS, error_code=2)
 
 
 def _forward_eos(out, p) -> bool:

@@ -756,21 +756,8 @@ class AnalyzerCore:
 # node
 
 
-_FLOAT_PARAMS = tuple(k for k, (v, _d) in PARAMS.items() if isinstance(v, float))
-
-
 def _declare(node, rosio) -> dict:
-    spec = {k: ((None, d) if k in _FLOAT_PARAMS else (v, d)) for k, (v, d) in PARAMS.items()}
-    p = rosio.declare_parameters(node, spec)
-    for k in _FLOAT_PARAMS:
-        v = p[k]
-        if v is None:
-            p[k] = PARAMS[k][0]
-        elif isinstance(v, int) and not isinstance(v, bool):
-            p[k] = float(v)
-        elif not isinstance(v, float):
-            raise rosio.NodeError(f'parameter {k}: expected a number, got {v!r}', code=2)
-    return p
+    return rosio.declare_parameters(node, PARAMS, error_code=2)
 
 
 class _StopSignals:
