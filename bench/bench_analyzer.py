@@ -10,6 +10,7 @@ import argparse
 import os
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -17,12 +18,16 @@ from relacc_analyzer import adev as A
 from relacc_analyzer import report, runs
 
 
-def adev_and_ratios(series, rate, engine):
-    """series: {(mode, class): (N, 9)} -> ratios per (mode, class) against (mode, 'all')."""
-    res = {}
-    for key, e in series.items():
+def adev_and_ratios(series, rate, engine, workers):
+    """series: {(mode, class): (N, 9)} -> ratios per (mode, class) against (mode, 'all').
+
+    Runs in ``workers`` threads, one run per thread, as relacc-report does."""
+    def one(e):
         m = A.averaging_factors(e.shape[0])
-        res[key] = A.oadev(e, rate, m / rate, engine=engine)
+        return A.oadev(e, rate, m / rate, engine=engine, workers=1)
+
+    with ThreadPoolExecutor(workers) as ex:
+        res = dict(zip(series, ex.map(one, series.values())))
     ratios = {}
     for (mode, cls), r in res.items():
         if cls != 'all':
@@ -46,13 +51,15 @@ def main():
           f'{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}')
     A.oadev(series[('forward', 'all')][:2000], args.rate, [1 / args.rate], engine='numba')  # JIT/cache
     out = {}
-    for engine in A.ENGINES:
-        t0 = time.perf_counter()
-        res, ratios = adev_and_ratios(series, args.rate, engine)
-        dt = time.perf_counter() - t0
-        out[engine] = (res, ratios)
-        print(f'ADEV + ratios, engine {engine:10s}: {dt:6.2f} s  ({dt / (len(series) * 9) * 1e3:.1f} ms '
-              f'per channel; target < 5 s: {"met" if dt < 5 else "MISSED"})')
+    for workers in sorted({1, A.default_workers()}):
+        for engine in A.ENGINES:
+            t0 = time.perf_counter()
+            res, ratios = adev_and_ratios(series, args.rate, engine, workers)
+            dt = time.perf_counter() - t0
+            out[engine] = (res, ratios)
+            print(f'ADEV + ratios, engine {engine:10s}, {workers} thread(s): {dt:6.2f} s  '
+                  f'({dt / (len(series) * 9) * 1e3:.1f} ms per channel; target < 5 s: '
+                  f'{"met" if dt < 5 else "MISSED"})')
     worst = max(np.nanmax(np.abs(out['numba'][0][k].adev / out['allantools'][0][k].adev - 1))
                 for k in series)
     print(f'engines agree: max relative ADEV difference {worst:.1e}')

@@ -46,6 +46,8 @@ tested equal to allantools to 1e-9 relative; it is several times faster for the 
 from __future__ import annotations
 
 import dataclasses
+import os
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from numba import njit
@@ -160,7 +162,7 @@ def _sums_allantools(y, rate, m):
 
 # sums of squared second differences of the phase ``x`` per factor; only re-association is allowed
 # (a vectorised sum), NaN never reaches the dense kernel
-@njit(cache=True, fastmath={'reassoc', 'contract'})
+@njit(cache=True, nogil=True, fastmath={'reassoc', 'contract'})
 def _nb_dense(x, m):
     out = np.zeros(m.shape[0])
     for k in range(m.shape[0]):
@@ -173,7 +175,7 @@ def _nb_dense(x, m):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _nb_masked(x, bad, m):
     """As :func:`_nb_dense`, skipping windows with a NaN (``bad`` = cumulative NaN count)."""
     out = np.zeros(m.shape[0])
@@ -209,10 +211,20 @@ def _sums_numba(y, rate, m):
     return s / (2.0 * m.astype(np.float64) ** 2), n
 
 
-def oadev(y, rate, taus, engine='allantools'):
+def default_workers():
+    """Threads for the channels of one :func:`oadev` call: the CPUs this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def oadev(y, rate, taus, engine='allantools', workers=None):
     """Overlapping ADEV of the error series ``y`` (N,) or channels ``y`` (N, C) at ``taus`` [s].
 
-    NaN samples are excluded (see the module docstring) and counted in ``n_nan``.
+    NaN samples are excluded (see the module docstring) and counted in ``n_nan``.  The channels are
+    computed in ``workers`` threads (default: the usable CPUs; allantools' vector operations and the
+    numba kernels release the GIL, so this scales; results do not depend on it).
     """
     _check_rate(rate)
     if engine not in ENGINES:
@@ -229,10 +241,14 @@ def oadev(y, rate, taus, engine='allantools'):
     n_terms = np.zeros((m.size, n_ch), dtype=np.int64)
     n_nan = np.zeros(n_ch, dtype=np.int64)
     cols = np.ascontiguousarray(y2.T)  # one contiguous row per channel
-    for c in range(n_ch):
-        col = cols[c]
-        n_nan[c] = int(np.count_nonzero(~np.isfinite(col)))
-        wsum, nsum = sums(col, float(rate), m)
+    workers = default_workers() if workers is None else int(workers)
+    if workers > 1 and n_ch > 1:
+        with ThreadPoolExecutor(min(workers, n_ch)) as ex:
+            done = list(ex.map(lambda col: sums(col, float(rate), m), cols))
+    else:
+        done = [sums(col, float(rate), m) for col in cols]
+    for c, (wsum, nsum) in enumerate(done):
+        n_nan[c] = int(np.count_nonzero(~np.isfinite(cols[c])))
         good = nsum > 0
         adev[good, c] = np.sqrt(wsum[good] / nsum[good])
         n_terms[:, c] = nsum

@@ -24,6 +24,7 @@ import math
 import os
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +54,7 @@ class Settings:
     band: tuple = A.DEFAULT_BAND
     tolerance_ns: int = 0
     engine: str = 'allantools'
+    workers: int = 0  # runs analysed in parallel threads; 0 = the usable CPUs
     figures: bool = True
 
 
@@ -96,7 +98,7 @@ def select_clean_run(runs, clean_run=None):
     return cands[0]
 
 
-def analyze_run(info, reference, settings, ref_info=None):
+def analyze_run(info, reference, settings, ref_info=None, workers=None):
     """Errors, RMSE and ADEV of one run against ``reference`` (a Trajectory, or a nav_errors.Reference
     prepared from the run ``ref_info``)."""
     if ref_info is not None:
@@ -117,7 +119,7 @@ def analyze_run(info, reference, settings, ref_info=None):
     try:
         m = A.averaging_factors(grid.shape[0], settings.grid, settings.per_decade,
                                 settings.min_clusters)
-        res = A.oadev(grid, info.rate_hz, m / info.rate_hz, engine=settings.engine)
+        res = A.oadev(grid, info.rate_hz, m / info.rate_hz, engine=settings.engine, workers=workers)
     except A.AdevError as exc:
         raise ReportError(f'{info.path}: {exc}') from None
     n_nan_values = np.count_nonzero(~np.isfinite(err.values), axis=0)
@@ -193,16 +195,20 @@ def analyze(paths, settings, progress=True):
         raise ReportError(f'unknown reference {settings.reference!r} (choose clean or bag)')
     if not todo:
         raise ReportError('nothing to report: the only run given is the clean reference run')
-    results = []
-    for k, info in enumerate(todo, 1):
+    def one(info):
         t0 = time.perf_counter()
         ref = reference if ref_info is not None else info.load('reference')
-        res = analyze_run(info, ref, settings, ref_info)
-        results.append(res)
-        c = res.coverage
-        _say(progress, f'[{PROG}] {k}/{len(todo)} {info.label}: matched {c.matched}/{c.solution_samples}'
-                       f' (reference {c.reference_samples}), {int(res.n_nan.sum())} NaN values '
-                       f'excluded, {time.perf_counter() - t0:.1f} s')
+        return analyze_run(info, ref, settings, ref_info, workers=1), time.perf_counter() - t0
+
+    # runs in parallel threads (numpy and allantools release the GIL); results keep the run order
+    results = []
+    with ThreadPoolExecutor(min(settings.workers or A.default_workers(), len(todo))) as ex:
+        for k, (res, dt) in enumerate(ex.map(one, todo), 1):
+            results.append(res)
+            c = res.coverage
+            _say(progress, f'[{PROG}] {k}/{len(todo)} {res.info.label}: matched {c.matched}/'
+                           f'{c.solution_samples} (reference {c.reference_samples}), '
+                           f'{int(res.n_nan.sum())} NaN values excluded, {dt:.1f} s')
     return results, ref_desc, group_ratios(results, settings.band)
 
 
@@ -390,6 +396,9 @@ def build_parser():
                    help='stamp matching tolerance [ns] (default 0: exact match)')
     p.add_argument('--adev-engine', choices=A.ENGINES, default='allantools',
                    help='allantools (default) or numba (same estimator, faster)')
+    p.add_argument('--jobs', type=int, default=0, metavar='N',
+                   help='runs analysed in parallel threads (default 0 = the usable CPUs; the numbers '
+                        'do not depend on it)')
     p.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
     p.add_argument('-q', '--quiet', action='store_true', help='no progress output')
     p.add_argument('--debug', action='store_true', help='show tracebacks of unexpected errors')
@@ -401,7 +410,8 @@ def main(argv=None):
     settings = Settings(reference=args.reference, clean_run=args.clean_run, grid=args.grid,
                         per_decade=args.per_decade, min_clusters=args.min_clusters,
                         band=tuple(args.band), tolerance_ns=args.tolerance_ns,
-                        engine=args.adev_engine, figures=not args.no_figures)
+                        engine=args.adev_engine, figures=not args.no_figures,
+                        workers=max(0, args.jobs))
     progress = not args.quiet
     try:
         A.band_mask([1.0], settings.band)  # validates the band before any work

@@ -87,6 +87,21 @@ def test_engines_agree_on_multichannel_input_with_gaps():
     np.testing.assert_array_equal(a.n_nan, [0, 10, 6])
 
 
+@pytest.mark.parametrize('engine', A.ENGINES)
+def test_threads_do_not_change_the_numbers(engine):
+    rng = np.random.default_rng(8)
+    y = rng.standard_normal((20000, 5)).cumsum(axis=0)
+    y[300:340, 3] = np.nan
+    taus = A.tau_grid(20000, RATE)
+    one, many = (A.oadev(y, RATE, taus, engine=engine, workers=w) for w in (1, 4))
+    np.testing.assert_array_equal(one.adev, many.adev)
+    np.testing.assert_array_equal(one.n_terms, many.n_terms)
+    np.testing.assert_array_equal(one.n_nan, many.n_nan)
+    # and each channel alone gives its column: the channels do not mix between threads
+    for c in range(5):
+        np.testing.assert_array_equal(A.oadev(y[:, c], RATE, taus, engine=engine).adev, many.adev[:, c])
+
+
 def test_all_nan_channel_gives_nan_not_error():
     y = np.full((100, 2), np.nan)
     y[:, 0] = np.arange(100.0)

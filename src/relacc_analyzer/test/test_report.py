@@ -124,6 +124,13 @@ def test_bag_reference_gives_the_same_tables(experiment, reported, tmp_path):
             assert float(r[c]) == pytest.approx(float(clean[(r['mode'], r['error_class'])][c]), rel=1e-9)
 
 
+def test_parallel_runs_give_the_same_files(experiment, reported, tmp_path):
+    exp, _truth = experiment
+    assert report.main([str(exp), '-o', str(tmp_path), '--jobs', '1', '--no-figures', '-q']) == 0
+    for name in ('rmse.csv', 'adev.csv', 'ratios.csv'):
+        assert (tmp_path / name).read_bytes() == (reported[0] / name).read_bytes(), name
+
+
 def _copy(experiment, tmp_path, names=None):
     exp, _ = experiment
     dst = tmp_path / 'runs'
