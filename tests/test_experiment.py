@@ -116,7 +116,7 @@ def _wait_for(path, text, timeout=90):
 
 
 def test_killing_the_ekf_mid_run_stops_everything_within_10_s(tmp_path, ros_env):
-    bag = basebag(tmp_path / 'syn120', 120, 200, 5)
+    bag = basebag(tmp_path / 'syn600', 600, 200, 5)   # long enough to be mid-run 3 s after the start
     cfg = write_cfg(tmp_path / 'exp.yaml', classes=['all'], include_clean=False, jobs=1)
     out = tmp_path / 'out'
     p = subprocess.Popen(['relacc-experiment', str(bag), '-c', str(cfg), '-o', str(out)], env=ros_env,

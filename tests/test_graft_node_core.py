@@ -151,6 +151,31 @@ def test_core_is_bit_identical_to_graft_arrays(error_class, nominal):
     assert np.array_equal(d['linear_acceleration'], acc[r.keep]) == (not accel_on)
 
 
+@pytest.mark.parametrize('error_class', ['none', 'gwn', 'asf', 'all'])
+@pytest.mark.parametrize('audit', [False, True])
+def test_batches_equal_one_at_a_time(error_class, audit):
+    """process_many (the node's batch path) gives the same bytes, counts, rejections and audit as
+    process, whatever the batch boundaries, with bad samples and a malformed message inside."""
+    raws, _st, _g, _a = imu_raws(3000, 200.0, seed=5, jitter_ns=400_000, **BAD)
+    raws = list(raws)
+    raws[1234] = raws[1234][:40]            # malformed (truncated)
+    one = gn.GraftCore(Grafter(MEMS, error_class, 17), audit=audit)
+    ref = [one.process(r) for r in raws]
+    many = gn.GraftCore(Grafter(MEMS, error_class, 17), audit=audit)
+    out, k, rng = [], 0, np.random.default_rng(1)
+    while k < len(raws):
+        n = int(rng.integers(1, 300))
+        out += many.process_many(raws[k:k + n])
+        k += n
+    assert out == ref
+    assert many.counts == one.counts and many.counts[gn.MALFORMED] == 1
+    if audit:
+        a, b = one.audit_arrays(), many.audit_arrays()
+        assert a.keys() == b.keys()
+        for key in a:
+            assert np.array_equal(a[key], b[key]), key
+
+
 def test_dt_never_nonpositive_and_is_the_actual_stamp_difference():
     raws, st, _g, _a = imu_raws(400, 100.0, seed=3, jitter_ns=2_000_000, **{'dup_at': (10,), 'back_at': (20, 21)})
     core = gn.GraftCore(Grafter(MEMS, 'gwn', 4), audit=True)

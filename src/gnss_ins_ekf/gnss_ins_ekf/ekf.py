@@ -867,6 +867,26 @@ class GnssInsEkf:
             self._warn_once('cov', 'EKF covariance lost positive definiteness; repaired')
 
     @property
+    def n_processed(self):
+        """IMU samples accepted so far (= forward output rows)."""
+        return int(self._cnt[_C_PROC])
+
+    def last_rows(self, n):
+        """The latest ``n`` forward output rows (n, W_OUT) as a new array, oldest first
+        (columns ``O_T``, ``O_NAV`` + lat, lon, h, v_ned, q_nb, ``O_STD`` + 9 sigmas, ...)."""
+        n = int(n)
+        if n < 0 or n > self.n_processed:
+            raise ValueError(f'last_rows: {n} rows asked, {self.n_processed} processed')
+        filled = int(self._fills[0])
+        parts, need = [self._out.cur[max(filled - n, 0):filled]], n - min(n, filled)
+        for b in reversed(self._out.done):
+            if need <= 0:
+                break
+            parts.append(b[max(b.shape[0] - need, 0):])
+            need -= parts[-1].shape[0]
+        return np.concatenate(parts[::-1]) if len(parts) > 1 else parts[0].copy()
+
+    @property
     def last(self):
         """The latest forward solution row as a dict (t, lat, lon, h, v_ned, q_nb, std), or None."""
         if self._cnt[_C_PROC] == 0:

@@ -49,6 +49,7 @@ import numpy as np
 from . import attitude as att
 from . import earth, frames
 from .ekf import EkfConfig, GnssInsEkf, InitialState
+from .ekf_math import O_NAV, O_STD
 from .imu_model import ImuModel
 
 NODE_NAME = 'ekf'
@@ -576,8 +577,9 @@ class EkfStream:
         self.node_rej = {'imu': collections.Counter(), 'gnss': collections.Counter()}
         self._warned = set()
         # output rows: current block + all processed stamps and gyro (for the smoother)
-        self._rows = []
+        self._rows = []           # blocks (n, W_ROW) not yet taken, with their stamps
         self._row_ns = []
+        self._n_pending = 0
         self._all_ns = []
         self._all_gyro = []
         self.forward = None
@@ -741,10 +743,30 @@ class EkfStream:
             batch.append(q.popleft())
         if not batch:
             return 0
-        # intervals predicted on the assumption that every finite sample is accepted, so that the
-        # boundary conversion (frames.ros_imu_to_increments) runs once per batch; a sample whose
-        # actual previous accepted stamp differs from the prediction is converted again on its own
-        stamps = [s.ns for s in batch]
+        k = len(batch)
+        stamps = np.fromiter((s.ns for s in batch), dtype=np.int64, count=k)
+        gyro = np.array([s.gyro for s in batch], dtype=np.float64).reshape(k, 3)
+        acc = np.array([s.acc for s in batch], dtype=np.float64).reshape(k, 3)
+        if (self.prev_ns is not None and stamps[0] > self.prev_ns and np.all(np.diff(stamps) > 0)
+                and np.isfinite(gyro).all() and np.isfinite(acc).all()):
+            # the common case, in one kernel call: the filter has started, every sample is finite
+            # and after its predecessor, so the filter accepts every one (one output row each)
+            dts = np.diff(stamps, prepend=np.int64(self.prev_ns)) / NS
+            dth, dvl = frames.ros_imu_to_increments(gyro, acc, dts)
+            n0 = f.n_processed
+            f.add_imu_arrays((stamps - base) / NS, dth, dvl)
+            if f.n_processed - n0 != k:
+                raise StreamError(f'internal: the filter accepted {f.n_processed - n0} of {k} samples '
+                                  'that it should all accept')
+            self.prev_ns = int(stamps[-1])
+            rows.append(self._to_rows(f.last_rows(k), gyro))
+            row_ns.append(stamps)
+            self._n_pending += k
+            return k
+        # sample by sample (the first samples, rejections): the interval of a sample depends on
+        # which of its predecessors the filter accepted.  Intervals are predicted on the assumption
+        # that every finite sample is accepted, so that the boundary conversion runs once; a sample
+        # whose actual previous accepted stamp differs from the prediction is converted on its own
         prev_pred = []
         p = self.prev_ns
         for s in batch:
@@ -752,28 +774,29 @@ class EkfStream:
             if all(map(math.isfinite, s.gyro)) and all(map(math.isfinite, s.acc)) and (p is None or s.ns > p):
                 p = s.ns
         dts = np.array([self._dt(s.ns, pp) for s, pp in zip(batch, prev_pred)])
-        dth_all, dvl_all = frames.ros_imu_to_increments(np.array([s.gyro for s in batch]),
-                                                         np.array([s.acc for s in batch]), dts)
+        dth_all, dvl_all = frames.ros_imu_to_increments(gyro, acc, dts)
         for j, s in enumerate(batch):
             if self.prev_ns == prev_pred[j]:
                 dth, dvl = dth_all[j], dvl_all[j]
             else:
                 dth, dvl = frames.ros_imu_to_increments(s.gyro, s.acc, self._dt(s.ns, self.prev_ns))
-            if f.add_imu((stamps[j] - base) / NS, dth, dvl):
+            if f.add_imu((int(stamps[j]) - base) / NS, dth, dvl):
                 self.prev_ns = s.ns
-                r = f.last
-                row = np.empty(W_ROW)
-                row[0] = r['lat']
-                row[1] = r['lon']
-                row[2] = r['h']
-                row[R_V:R_V + 3] = r['v_ned']
-                row[R_Q:R_Q + 4] = r['q_nb']
-                row[R_STD:R_STD + 9] = r['std']
-                row[R_GYRO:R_GYRO + 3] = s.gyro
-                rows.append(row)
-                row_ns.append(s.ns)
-        k = len(batch)
+                rows.append(self._to_rows(f.last_rows(1), gyro[j:j + 1]))
+                row_ns.append(stamps[j:j + 1])
+                self._n_pending += 1
         return k
+
+    @staticmethod
+    def _to_rows(out, gyro_flu):
+        """Filter output rows (n, W_OUT) + the samples' gyro (FLU) -> the node's rows (n, W_ROW)."""
+        rows = np.empty((out.shape[0], W_ROW))
+        rows[:, R_LAT:R_LAT + 3] = out[:, O_NAV:O_NAV + 3]
+        rows[:, R_V:R_V + 3] = out[:, O_NAV + 3:O_NAV + 6]
+        rows[:, R_Q:R_Q + 4] = out[:, O_NAV + 6:O_NAV + 10]
+        rows[:, R_STD:R_STD + 9] = out[:, O_STD:O_STD + 9]
+        rows[:, R_GYRO:R_GYRO + 3] = gyro_flu
+        return rows
 
     def _dt(self, ns, prev):
         """Interval [s] of a sample: from the last accepted sample; for the first accepted one the
@@ -790,15 +813,15 @@ class EkfStream:
         return bool(self.imu_q) and self._releasable(self.imu_q[0].ns)
 
     def pending_rows(self):
-        return len(self._rows)
+        return self._n_pending
 
     def take_rows(self):
         """(stamps_ns (N,), rows (N, W_ROW)) processed since the last call."""
         if not self._rows:
             return np.zeros(0, np.int64), np.zeros((0, W_ROW))
-        ns = np.array(self._row_ns, dtype=np.int64)
-        rows = np.array(self._rows)
-        self._rows, self._row_ns = [], []
+        ns = np.concatenate(self._row_ns)
+        rows = np.concatenate(self._rows)
+        self._rows, self._row_ns, self._n_pending = [], [], 0
         self._all_ns.append(ns)
         self._all_gyro.append(rows[:, R_GYRO:R_GYRO + 3].copy())
         return ns, rows
@@ -1123,11 +1146,13 @@ class _NodeRun:
         self.child = o['child_frame_id']
         self.ref_sub = None
         self.published = 0
+        self.n_taken = 0          # IMU messages taken from DDS
         self.t_start = None
 
     # --- callbacks ------------------------------------------------------------------------------------
     def on_imu(self, raw):
         st = self.stream
+        self.n_taken += 1
         now = time.monotonic()
         if self.t_first_imu is None:
             self.t_first_imu = now
@@ -1293,8 +1318,17 @@ class _NodeRun:
         period = o['progress_period']
         next_log = t0 + period if period else math.inf
         last_n, last_t = 0, t0
+        batch = o['publish_batch']
         while True:
             ex.spin_once(timeout_sec=0.0 if st.has_work() else 0.02)
+            # take what is already delivered (up to a batch) before running the filter on it: one
+            # kernel call and one conversion per batch instead of per message (never waits)
+            k0 = self.n_taken
+            while self.n_taken - k0 < batch:
+                k = self.n_taken
+                ex.spin_once(timeout_sec=0.0)
+                if self.n_taken == k:
+                    break
             self._pump()
             if st.fatal:
                 break

@@ -36,7 +36,7 @@ from rclpy.qos import (
 __all__ = [
     'DATA_QOS', 'LATCHED_QOS', 'SENSOR_QOS', 'CLOCK_QOS', 'EOS_SUFFIX', 'DATUM_TOPIC',
     'NodeError', 'eos_topic', 'data_qos', 'message_class', 'StreamPublisher', 'EosTracker',
-    'wait_for_subscribers', 'Counts', 'run_node', 'ros_args_split', 'make_executor', 'spin_until',
+    'wait_for_subscribers', 'wait_acked', 'Counts', 'run_node', 'ros_args_split', 'make_executor', 'spin_until',
     'ns_to_stamp', 'stamp_to_ns', 'make_datum_msg', 'datum_from_msg', 'declare_parameters',
 ]
 
@@ -188,14 +188,27 @@ class StreamPublisher:
         self.finished = True
 
     def wait_acked(self, timeout_s: float | None = None) -> bool:
-        """Wait for all acknowledgements of data and eos (``None`` = forever)."""
-        d = Duration(seconds=-1) if timeout_s is None else Duration(nanoseconds=int(timeout_s * 1e9))
-        ok = self.pub.wait_for_all_acked(d)
-        return self._eos.wait_for_all_acked(d) and ok
+        """Wait for all acknowledgements of data and eos (``None`` = forever); see ``wait_acked``."""
+        return wait_acked([self.pub, self._eos], timeout_s)
 
     def finish(self, timeout_s: float | None = None) -> bool:
         self.announce_end()
         return self.wait_acked(timeout_s)
+
+
+def wait_acked(publishers, timeout_s: float | None = None) -> bool:
+    """Wait until every rclpy publisher in ``publishers`` has all its samples acknowledged
+    (``None`` = forever).  Waits in slices of at most 0.2 s: one blocking DDS call would keep
+    Python's signal handlers from running, and a node waiting on a subscriber that died must still
+    stop on SIGINT."""
+    deadline = None if timeout_s is None else time.monotonic() + max(float(timeout_s), 0.0)
+    while True:
+        left = 0.2 if deadline is None else min(0.2, deadline - time.monotonic())
+        d = Duration(nanoseconds=max(int(left * 1e9), 1_000_000))
+        if all([p.wait_for_all_acked(d) for p in publishers]):
+            return True
+        if deadline is not None and time.monotonic() >= deadline:
+            return False
 
 
 def wait_for_subscribers(node, publishers: Iterable[StreamPublisher], timeout_s: float = 0.0,

@@ -56,6 +56,8 @@ MALFORMED = 'malformed_message'
 NODE_REJECT_REASONS = (MALFORMED,) + tuple(r for r in REJECT_REASONS if r != 'nonfinite_stamp'
                                            and r != 'nonfinite_dt')
 LOG_REJECTIONS = 10
+#: input messages grafted at once (only those already delivered: a batch never waits)
+BATCH = 200
 AUDIT_SCHEMA = 1
 
 USAGE = f"""\
@@ -410,6 +412,76 @@ class GraftCore:
             self._acc.add(stamp_ns, dt, gr.last_components)
         return bytes(out)
 
+    def process_many(self, raws, each=None):
+        """``[process(r) for r in raws]`` with the same bytes, counts and audit; when every message
+        of the batch is a well-formed sample that the grafter will accept (finite, stamped after its
+        predecessor, not the first of the stream) the batch goes through the vectorised grafter
+        in one call (bit-identical to the streaming path, tested).  ``each(result)``, if given, is
+        called for every message in order, right after its own ``process`` on the one-at-a-time
+        path (so ``last_rejection`` describes that message)."""
+        gr = self.grafter
+        n = len(raws)
+
+        def one_by_one():
+            out = []
+            for r in raws:
+                out.append(self.process(r))
+                if each is not None:
+                    each(out[-1])
+            return out
+
+        if n < 2 or self._t_ref is None or not gr._has_prev:
+            return one_by_one()
+        try:
+            lay = [imu_layout(r) for r in raws]
+        except MalformedImu:
+            return one_by_one()
+        stamps = np.fromiter((x[1] for x in lay), dtype=np.int64, count=n)
+        t = (stamps - self.origin_ns) / 1e9
+        w = np.empty((n, 3))
+        f = np.empty((n, 3))
+        for j, (r, (e, _ns, base)) in enumerate(zip(raws, lay)):
+            w[j] = struct.unpack_from(e + '3d', r, base + O_W)
+            f[j] = struct.unpack_from(e + '3d', r, base + O_F)
+        if not (t[0] > gr._t_prev and np.all(np.diff(t) > 0)
+                and np.isfinite(w).all() and np.isfinite(f).all()):
+            return one_by_one()
+        res = gr.graft_arrays(t, w, f, return_components=self.audit)
+        if not res.keep.all():
+            raise RuntimeError('internal: the grafter dropped a sample of a batch it had to accept')
+        dts = res.dt
+        w2, f2 = res.omega.tolist(), res.f.tolist()
+        wl, fl = w.tolist(), f.tolist()
+        out = []
+        for j, (r, (e, _ns, base)) in enumerate(zip(raws, lay)):
+            m = bytearray(r)
+            pack3 = _PACK3[e]
+            pack3(m, base + O_W, *w2[j])
+            pack3(m, base + O_F, *f2[j])
+            for terms, x, off in ((self._gyro_terms, wl[j], O_WCOV), (self._accel_terms, fl[j], O_FCOV)):
+                if terms is None:
+                    continue
+                cov = list(struct.unpack_from(e + '9d', r, base + off))
+                if cov[0] == -1.0:          # "not provided": keep
+                    continue
+                var = self.injected_variance(terms, x, float(dts[j]))
+                cov[0] += var[0]
+                cov[4] += var[1]
+                cov[8] += var[2]
+                struct.pack_into(e + '9d', m, base + off, *cov)
+            out.append(bytes(m))
+            if self.audit:
+                self._acc.add(int(stamps[j]), float(dts[j]), res.components[j])
+        self._t_ref = float(t[-1])
+        c = self.counts
+        c['received'] += n
+        c['processed'] += n
+        self.last_stamp_ns = int(stamps[-1])
+        if each is not None:
+            for m in out:
+                each(m)
+        return out
+
     def counts_line(self, topic='input'):
         c = self.counts
         rej = ', '.join(f'{r} {c[r]}' for r in NODE_REJECT_REASONS if c[r])
@@ -491,7 +563,9 @@ def _run(args) -> int:
         publish = out.publish                   # StreamPublisher: retries a stalled write, never drops
 
         def handle(raw):
-            res = core.process(raw)
+            handled(core.process(raw))
+
+        def handled(res):
             if res is not None:
                 publish(res)
             elif state['logged'] < LOG_REJECTIONS:
@@ -507,11 +581,23 @@ def _run(args) -> int:
         pending: collections.deque = collections.deque()
         state['ready'] = not p['min_subs']
 
+        inbox: list = []
+
         def on_imu(raw):
-            if state['ready']:
-                handle(raw)
-            else:
-                pending.append(raw)
+            (inbox if state['ready'] else pending).append(raw)
+
+        def drain(ex):
+            """Take what DDS has already delivered (up to BATCH messages, never waiting) and graft
+            it as one batch (one vectorised grafter call instead of one per message)."""
+            while len(inbox) < BATCH:
+                k = len(inbox)
+                ex.spin_once(timeout_sec=0.0)
+                if len(inbox) == k:
+                    break
+            if inbox:
+                batch = inbox[:]
+                inbox.clear()
+                core.process_many(batch, each=handled)
 
         warm_up(p['grade_obj'])      # compile/load the kernel now, not on the first message
 
@@ -541,6 +627,7 @@ def _run(args) -> int:
         try:
             while True:
                 ex.spin_once(timeout_sec=0.2)
+                drain(ex)
                 now = time.monotonic()
                 if now >= next_log:
                     n = core.counts['received']

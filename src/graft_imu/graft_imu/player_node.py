@@ -436,11 +436,7 @@ def _run(node, log, rosio, reader: BagReader, p: dict) -> int:
             sp.announce_end()
     ack_timeout = float(p['ack_timeout']) or None
     ok = all([sp.wait_acked(ack_timeout) for sp in streams.values()])
-    from rclpy.duration import Duration
-    d = Duration(seconds=-1) if ack_timeout is None else Duration(nanoseconds=int(ack_timeout * 1e9))
-    ok = datum_pub.wait_for_all_acked(d) and ok
-    if clock_pub is not None:
-        ok = clock_pub.wait_for_all_acked(d) and ok
+    ok = rosio.wait_acked([datum_pub] + ([clock_pub] if clock_pub is not None else []), ack_timeout) and ok
     t_all = time.monotonic() - t_start
     counts = rosio.Counts()
     for bag_topic, sp in by_bag_topic.items():

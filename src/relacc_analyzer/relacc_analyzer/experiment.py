@@ -427,21 +427,33 @@ def ekf_params(chain, cfg, facts, log_dir):
     return p, []
 
 
-#: Fast DDS default profile for the node processes: a RELIABLE + KEEP_ALL writer whose reader is
-#: momentarily slower (a 2-core machine running several chains, a node importing a module)
-#: blocks instead of failing the write after Fast DDS's default max_blocking_time of 100 ms
-#: ("cannot publish data").  Lossless back-pressure is what the delivery contract asks for.
+#: Fast DDS default profile for the node processes.
+#: (1) A RELIABLE + KEEP_ALL writer whose reader is momentarily slower (a 2-core machine running
+#: several chains, a node importing a module) may block up to 0.5 s instead of Fast DDS's default
+#: 100 ms before the write fails ("cannot publish data"); rosio.StreamPublisher then writes it again
+#: (lossless back-pressure, as the delivery contract asks), with the Python signal handlers running
+#: between the attempts, so a blocked node still stops on SIGINT.
+#: (2) Readers hold at most 250 unread samples (resource limit; a KEEP_LAST reader's depth must not
+#: exceed it).  Without a limit a reader that is slower than its writer accumulates an unbounded
+#: backlog and Fast DDS's per-sample cost grows with it: a relay doing 40 us of work per message
+#: fell from 11.7k to 1.9k msg/s and the graft node of a replay to 2-3.5k msg/s with its DDS
+#: threads at ~85 % CPU.  With the limit a full reader leaves new samples unacknowledged and the
+#: writer re-sends them (RELIABLE: nothing is lost; every count is checked); the backlog stays small.
 FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
-<!-- written by relacc-experiment: writers block (up to 1 h) instead of failing when a reader lags -->
+<!-- written by relacc-experiment: writes block up to 0.5 s (then rosio.StreamPublisher retries);
+     readers keep at most 250 unread samples (bounded backlog, see relacc_analyzer/experiment.py) -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <data_writer profile_name="relacc_blocking_writer" is_default_profile="true">
-    <qos><reliability><max_blocking_time><sec>3600</sec></max_blocking_time></reliability></qos>
+    <qos><reliability><max_blocking_time><sec>0</sec><nanosec>500000000</nanosec></max_blocking_time></reliability></qos>
   </data_writer>
-  <publisher profile_name="relacc_blocking_publisher" is_default_profile="true">
-    <qos><reliability><max_blocking_time><sec>3600</sec></max_blocking_time></reliability></qos>
-  </publisher>
+  <data_reader profile_name="relacc_bounded_reader" is_default_profile="true">
+    <topic><resourceLimitsQos><max_samples>250</max_samples><allocated_samples>250</allocated_samples>
+    </resourceLimitsQos></topic>
+  </data_reader>
 </profiles>
 """
+#: the reader limit above (a KEEP_LAST subscription deeper than this cannot be created)
+FASTDDS_READER_MAX_SAMPLES = 250
 
 
 def dds_environment(out):
