@@ -412,6 +412,43 @@ def test_auto_level_warns_when_not_static_and_fails_clearly_without_heading(bag6
                             rejected_by_reason={'no_initial_state': 200})
 
 
+def test_bad_input_parameters_reach_the_filter(tmp_path):
+    """gap_* and gate_reset_after are node parameters that reach the filter through check_params and
+    EkfStream (as in the node and in batch mode): right after an IMU gap the position variance the
+    gap model adds scales with the square of its sigmas (x4 sigmas -> x16 variance, exactly)."""
+    p = tmp_path / 'gap'
+    ekf_bags.make_bag(p, duration=20.0, rate=100.0, seed=6, drop=(1000, 1040))
+    d = ekf_bags.decode_bag(p)
+    sig = {}
+    for scale in (0.0, 1.0, 4.0):
+        o = ekf_node.check_params({'gap_accel_change': [0.8 * scale, 0.8 * scale, 0.1 * scale],
+                                   'gap_vel_sigma': 0.03 * scale, 'gap_att_sigma': 1e-3 * scale,
+                                   'gate_reset_after': 0})
+        assert o['bad_input'] == ekf.BadInputConfig(gap_accel_change=(0.8 * scale, 0.8 * scale, 0.1 * scale),
+                                                    gap_vel_sigma=0.03 * scale, gap_att_sigma=1e-3 * scale,
+                                                    gate_reset_after=0)
+        st = ekf_node.EkfStream(MODEL, CFG, ekf_node.Initialiser('reference', CFG), bad_input=o['bad_input'])
+        st.set_datum(*d['datum'], 'test')
+        st.on_reference(*d['ref'])
+        for i in range(len(d['imu_ns'])):
+            st.on_imu(ekf_node.ImuSample(int(d['imu_ns'][i]), tuple(d['gyro'][i]), tuple(d['acc'][i]),
+                                         (0.0, 0.0, 0.0, 1.0), -1.0))
+        st.gnss_complete()
+        st.imu_complete()
+        st.finish()
+        ns, rows = st.take_rows()
+        k = int(np.searchsorted(ns, d['imu_ns'][1040]))     # the first sample after the gap
+        assert st.counts()['imu']['gaps'] == 1 and ns[k] == d['imu_ns'][1040]
+        sig[scale] = rows[k, ekf_node.R_STD]              # north position sigma
+        assert st.filter.bad_input.gate_reset_after == 0
+    added = {s_: sig[s_] ** 2 - sig[0.0] ** 2 for s_ in (1.0, 4.0)}
+    assert added[1.0] > 0 and added[4.0] / added[1.0] == pytest.approx(16.0, rel=1e-6), sig
+    for bad in ({'gap_accel_change': [1, 2]}, {'gap_vel_sigma': -1.0}, {'gate_reset_after': 1.5}):
+        with pytest.raises(ekf_node.ConfigError) as e:
+            ekf_node.check_params(bad)
+        assert next(iter(bad)) in str(e.value) and '\n' not in str(e.value)
+
+
 def test_parameters_init_and_check_params():
     o = ekf_node.check_params({'init': 'parameters', 'init_position': [30.0, 114.0, 20],
                                'init_rpy_ned_deg': [1, 2, 90], 'init_velocity_ned': [1, 0, 0],

@@ -34,6 +34,15 @@
     init_att_std: [0.0001, 0.0001, 0.0005]
     # initial sigma of the sensor states = steady-state sigma of the grade times this factor
     init_sensor_std_scale: 1.0
+    # ---- bad input (gnss_ins_ekf.ekf.BadInputConfig) ----------------------------------------------
+    # IMU gap model: 1-sigma of half the change of the acceleration across a gap [m/s^2, N E D];
+    # velocity [m/s] and level-attitude [rad] error sigma at the end of a 1-s gap (they grow as T^1.5)
+    gap_accel_change: [0.8, 0.8, 0.1]
+    gap_vel_sigma: 0.03
+    gap_att_sigma: 0.001
+    # after this many consecutive fixes rejected by the chi-square gate the next one is used with the
+    # navigation covariance inflated to NIS 3 (a gate reset, counted; 0 = never)
+    gate_reset_after: 5
     # run the RTS smoother at the end of the input and publish /ekf/smoothed
     smooth: true
     # ---- initial state ----------------------------------------------------------------------------

@@ -48,7 +48,7 @@ import numpy as np
 
 from . import attitude as att
 from . import earth, frames
-from .ekf import EkfConfig, GnssInsEkf, InitialState
+from .ekf import BadInputConfig, EkfConfig, GnssInsEkf, InitialState
 from .ekf_math import O_NAV, O_STD
 from .imu_model import ImuModel
 
@@ -94,6 +94,8 @@ parameters (defaults in config/ekf_node.yaml):
   datum                 [lat_deg, lon_deg, h_m] used when nobody publishes /datum
   child_frame_id        body frame of the outputs ('' = the IMU's frame_id)
   map_frame             frame of the pose (default map)
+  gap_accel_change, gap_vel_sigma, gap_att_sigma   IMU gap model (BadInputConfig; docs/ekf_node.md)
+  gate_reset_after      consecutive gated fixes before a gate reset (default 5; 0 = never)
   publish_fix           publish /ekf/fix (default true)
   live                  live input (no end-of-stream markers needed; default false)
   max_gnss_latency      [s] live: IMU samples wait at most this long (stamp time) for GNSS
@@ -114,6 +116,12 @@ PARAMS: dict[str, tuple[Any, str]] = {
     'grade_file': ('', 'grade YAML file (overrides grade when set)'),
     'correlation_time': (0.0, 'Gauss-Markov correlation time [s] (0 = the grade\'s, .inf = constant)'),
     **{f: (_default(f), f'EkfConfig.{f} (config/ekf.yaml)') for f in _CFG_FIELDS},
+    'gap_accel_change': (list(BadInputConfig().gap_accel_change),
+                         'IMU gaps: 1-sigma of half the acceleration change across a gap [m/s^2, N E D]'),
+    'gap_vel_sigma': (BadInputConfig().gap_vel_sigma, 'IMU gaps: velocity error sigma after a 1-s gap [m/s]'),
+    'gap_att_sigma': (BadInputConfig().gap_att_sigma, 'IMU gaps: level-attitude error sigma after a 1-s gap [rad]'),
+    'gate_reset_after': (BadInputConfig().gate_reset_after,
+                         'consecutive gated fixes before the next one is used with inflated covariance (0 = never)'),
     'smooth': (True, 'run the RTS smoother and publish /ekf/smoothed'),
     'init': ('auto', 'initial state: auto | reference | parameters | auto_level'),
     'init_position': ([], '[lat_deg, lon_deg, h_m] of the IMU point (init parameters)'),
@@ -543,9 +551,10 @@ class EkfStream:
     """
 
     def __init__(self, imu_model: ImuModel, config: EkfConfig, initialiser: Initialiser | None,
-                 live=False, max_gnss_latency=0.5, datum_fallback=None, log=None):
+                 live=False, max_gnss_latency=0.5, datum_fallback=None, log=None, bad_input=None):
         self.imu_model = imu_model
         self.config = config
+        self.bad_input = BadInputConfig() if bad_input is None else bad_input
         self.init = initialiser          # None: mode 'auto' not decided yet (see decide_init)
         self.live = bool(live)
         self.max_latency_ns = round(float(max_gnss_latency) * NS)
@@ -710,7 +719,7 @@ class EkfStream:
             self.init_t_ns = ns
         self.init_ns = ns
         self.init_state = st
-        self.filter = GnssInsEkf(self.imu_model, st, self.config)
+        self.filter = GnssInsEkf(self.imu_model, st, self.config, bad_input=self.bad_input)
         self.fixes_seen = []
         for fx in self.fixes_pending:
             self._add_fix(fx)
@@ -1004,7 +1013,14 @@ def check_params(p: dict) -> dict:
     except (ValueError, TypeError) as err:
         raise ConfigError(f'filter parameters: {" ".join(str(err).split())}') from None
     _num('correlation_time', p['correlation_time'], 0.0, allow_inf=True)
-    out = {'config': cfg,
+    try:
+        bad = BadInputConfig(gap_accel_change=tuple(_vec('gap_accel_change', p['gap_accel_change'])),
+                             gap_vel_sigma=_num('gap_vel_sigma', p['gap_vel_sigma'], 0.0),
+                             gap_att_sigma=_num('gap_att_sigma', p['gap_att_sigma'], 0.0),
+                             gate_reset_after=_num('gate_reset_after', p['gate_reset_after'], 0, integer=True))
+    except (ValueError, TypeError) as err:
+        raise ConfigError(f'bad-input parameters: {" ".join(str(err).split())}') from None
+    out = {'config': cfg, 'bad_input': bad,
            'imu_model': load_imu_model(p['grade'], p['grade_file'], p['correlation_time'])}
     if p['init'] not in INIT_MODES:
         raise ConfigError(f'parameter init: unknown mode {p["init"]!r}: valid values are {", ".join(INIT_MODES)}')
@@ -1139,7 +1155,7 @@ class _NodeRun:
         ini = make_initialiser(mode, o) if mode != 'auto' else None
         self.stream = EkfStream(o['imu_model'], o['config'], ini, live=o['live'],
                                 max_gnss_latency=o['max_gnss_latency'], datum_fallback=o['datum'],
-                                log=log)
+                                log=log, bad_input=o['bad_input'])
         self.t_first_imu = None
         self.t_last_imu = None
         self.odom_tmpl = self.fix_tmpl = None

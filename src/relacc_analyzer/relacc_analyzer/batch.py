@@ -175,7 +175,8 @@ def _stream(o, data, init_mode):
     from gnss_ins_ekf import ekf_node
     ini = ekf_node.make_initialiser(init_mode, o)
     st = ekf_node.EkfStream(o['imu_model'], o['config'], ini, live=False,
-                            max_gnss_latency=o['max_gnss_latency'], datum_fallback=o['datum'])
+                            max_gnss_latency=o['max_gnss_latency'], datum_fallback=o['datum'],
+                            bad_input=o['bad_input'])
     st.set_datum(*data.datum_deg, 'topic /datum')
     if init_mode == 'reference':
         if data.ref_ns is None:
