@@ -11,6 +11,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 LISTENER = r'''
@@ -96,9 +98,9 @@ def test_live_mode_on_the_robot_bag(shared_data, tmp_path, ros_env, ros2run):
     roll_rms = float(last[6]['values']['rms'])
     assert 1e-4 < roll_rms < 5.0, roll_rms
     mon = (tmp_path / 'logs' / 'monitor.log').read_text()
-    # the monitor takes the datum from whichever arrives first, latched /datum or the first fix (a known
-    # race under load, noted for the next issue); either way it must say where it came from
-    assert 'from topic /datum' in mon or 'from the first fix on /gnss/fix' in mon, mon
+    # the player publishes the latched /datum: the monitor must take it even when the first fix
+    # arrives before it (it waits DATUM_WAIT_S for /datum)
+    assert 'from topic /datum' in mon, mon
 
 
 def test_live_sh_reports_a_node_that_dies(tmp_path, ros_env):
@@ -109,3 +111,49 @@ def test_live_sh_reports_a_node_that_dies(tmp_path, ros_env):
     assert 'exited with status' in p.stdout and 'no-such-grade' in p.stdout
     for n in ('graft', 'ekf_clean', 'ekf_grafted', 'monitor'):
         assert (tmp_path / 'logs' / f'{n}.log').is_file()
+
+
+_FIX_PUBLISHER = r'''
+import sys, time
+import rclpy
+from sensor_msgs.msg import NavSatFix
+from gnss_ins_ekf import rosio
+datum_after = float(sys.argv[1])         # < 0: no /datum at all
+rclpy.init()
+node = rclpy.create_node('fix_then_datum')
+fix = node.create_publisher(NavSatFix, '/gnss/fix', rosio.SENSOR_QOS)
+datum = node.create_publisher(NavSatFix, rosio.DATUM_TOPIC, rosio.LATCHED_QOS)
+t_end = time.monotonic() + 8.0
+t_datum = time.monotonic() + datum_after if datum_after >= 0 else None
+while fix.get_subscription_count() == 0 and time.monotonic() < t_end:
+    time.sleep(0.05)
+msg = NavSatFix(latitude=30.0, longitude=114.0, altitude=20.0)
+msg.status.status = 0                    # STATUS_FIX (the message default is STATUS_UNKNOWN)
+while time.monotonic() < t_end:
+    fix.publish(msg)
+    if t_datum is not None and time.monotonic() >= t_datum:
+        datum.publish(rosio.make_datum_msg(31.0, 115.0, 21.0))
+        t_datum = None
+    time.sleep(0.1)
+'''
+
+
+@pytest.mark.parametrize('datum_after', [0.7, -1.0])
+def test_monitor_prefers_a_late_datum_over_the_first_fix(tmp_path, ros_env, ros2run, datum_after):
+    """The first fix arrives before /datum: /datum still wins when it comes within DATUM_WAIT_S;
+    without any /datum the first fix becomes the datum after that wait, and the log says which."""
+    script = tmp_path / 'pub.py'
+    script.write_text(_FIX_PUBLISHER)
+    mon = subprocess.Popen(list(ros2run) + ['relacc_analyzer', 'live_monitor_node', '--ros-args',
+                                            '-p', 'period:=1.0'], env=ros_env, stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True)
+    try:
+        subprocess.run([sys.executable, str(script), str(datum_after)], env=ros_env, timeout=60, check=True)
+    finally:
+        mon.send_signal(signal.SIGINT)
+        out, _ = mon.communicate(timeout=30)
+    line = next((ln for ln in out.splitlines() if 'datum (' in ln), '')
+    if datum_after >= 0:
+        assert 'datum (31.000000000, 115.000000000, 21.000) from topic /datum' in line, out
+    else:
+        assert 'datum (30.000000000, 114.000000000, 20.000) from the first fix on /gnss/fix' in line, out

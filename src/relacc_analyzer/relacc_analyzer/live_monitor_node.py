@@ -10,9 +10,11 @@ east, down [m], velocity north, east, down [m/s], roll, pitch, yaw [deg]) with t
 of the difference over the last ``window`` seconds at every octave tau, the mean over the
 short-term band and the RMS (:mod:`relacc_analyzer.live_monitor`, pure numpy, does the work).
 
-Datum (the origin of ``map``, needed to express the difference in the local NED frame): the latched
-``/datum`` topic, else the parameter ``datum``, else the first valid fix on ``gnss_topic`` (a
-datum a few metres off changes the rotation by ~1e-6 rad).  Messages are decoded with
+Datum (the origin of ``map``, needed to express the difference in the local NED frame): the
+parameter ``datum`` when set, else the latched ``/datum`` topic, else the first valid fix on
+``gnss_topic`` once no ``/datum`` arrived within ``DATUM_WAIT_S`` (2 s) of it (a latched message
+can arrive after the first fix; the differences are buffered meanwhile; a datum a few metres off
+changes the rotation by ~1e-6 rad).  Messages are decoded with
 ``analyzer_node.decode_odometry`` (raw CDR, the analyzer's own decoder).  Runs until Ctrl-C.
 """
 from __future__ import annotations
@@ -23,6 +25,8 @@ import time
 from typing import Any
 
 NODE_NAME = 'live_monitor'
+#: wall time the first fix waits for a latched /datum before it becomes the datum
+DATUM_WAIT_S = 2.0
 
 USAGE = """\
 usage: live_monitor_node --ros-args [-p NAME:=VALUE ...]
@@ -143,10 +147,12 @@ def _run(args) -> int:
                 state['datum'], state['source'] = (m.latitude, m.longitude, m.altitude), 'topic /datum'
 
         def on_fix(m):
-            if state['datum'] is None and m.status.status >= 0 and all(
+            # only a candidate: a latched /datum can arrive after the first fix; it wins if it comes
+            # within DATUM_WAIT_S of that fix (the data is buffered meanwhile)
+            if state['datum'] is None and state.get('fix') is None and m.status.status >= 0 and all(
                     map(math.isfinite, (m.latitude, m.longitude, m.altitude))):
-                state['datum'] = (m.latitude, m.longitude, m.altitude)
-                state['source'] = f'the first fix on {c["gnss_topic"]} (no /datum)'
+                state['fix'] = (m.latitude, m.longitude, m.altitude)
+                state['fix_t'] = time.monotonic()
 
         qos = rosio.data_qos(c['qos'] == 'sensor_data')
         node.create_subscription(Odometry, c['clean_topic'], lambda r: on_odom('clean', r), qos, raw=True)
@@ -192,6 +198,11 @@ def _run(args) -> int:
         try:
             while True:
                 ex.spin_once(timeout_sec=0.05)
+                if state['datum'] is None and state.get('fix') is not None \
+                        and time.monotonic() - state['fix_t'] >= DATUM_WAIT_S:
+                    state['datum'] = state['fix']
+                    state['source'] = (f'the first fix on {c["gnss_topic"]} (no /datum within '
+                                       f'{DATUM_WAIT_S:g} s of it)')
                 if state['mon'] is None and state['datum'] is not None:
                     make_monitor()
                 if time.monotonic() >= next_pub:
