@@ -227,8 +227,9 @@ def test_sigkill_leaves_flushed_part_readable(bag, ros2run, ros_env, tmp_path):
     n = len(got[wiring.forward])
     # recovered in log-time order (equal stamps in any order): the first n messages received
     assert sorted(got[wiring.forward]) == sorted(bag.raw['/solution/forward'][:n])
-    nr = len(got[wiring.reference])
-    assert got[wiring.reference] == bag.raw['/reference/odometry'][:nr]
+    # the reference may have no flushed message yet at the kill (seen once in a full-suite run)
+    nr = len(got.get(wiring.reference, []))
+    assert got.get(wiring.reference, []) == bag.raw['/reference/odometry'][:nr]
     assert set(got) <= {wiring.forward, wiring.reference, wiring.datum, *ERR_TOPICS}
 
 
