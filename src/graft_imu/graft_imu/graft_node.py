@@ -389,10 +389,23 @@ class GraftCore:
         dt = t - self._t_ref if self._t_ref is not None else self._first_dt
         self._t_ref = t
         w2, f2 = res
+        out = self._grafted_bytes(raw, e, base, w, f, w2.tolist(), f2.tolist(), dt)
+        c = self.counts
+        c['received'] += 1
+        c['processed'] += 1
+        self.last_stamp_ns = stamp_ns
+        if self.audit:
+            self._acc.add(stamp_ns, dt, gr.last_components)
+        return out
+
+    def _grafted_bytes(self, raw, e, base, w, f, w2, f2, dt):
+        """The message ``raw`` with the grafted rates ``w2``, ``f2`` and each active sensor's
+        covariance diagonal increased by the injected variance (input rates ``w``, ``f``, interval
+        ``dt``); a covariance marked "not provided" (-1) is kept."""
         out = bytearray(raw)
         pack3 = _PACK3[e]
-        pack3(out, base + O_W, *w2.tolist())
-        pack3(out, base + O_F, *f2.tolist())
+        pack3(out, base + O_W, *w2)
+        pack3(out, base + O_F, *f2)
         for terms, x, off in ((self._gyro_terms, w, O_WCOV), (self._accel_terms, f, O_FCOV)):
             if terms is None:
                 continue
@@ -404,12 +417,6 @@ class GraftCore:
             cov[4] += var[1]
             cov[8] += var[2]
             struct.pack_into(e + '9d', out, base + off, *cov)
-        c = self.counts
-        c['received'] += 1
-        c['processed'] += 1
-        self.last_stamp_ns = stamp_ns
-        if self.audit:
-            self._acc.add(stamp_ns, dt, gr.last_components)
         return bytes(out)
 
     def process_many(self, raws, each=None):
@@ -454,22 +461,7 @@ class GraftCore:
         wl, fl = w.tolist(), f.tolist()
         out = []
         for j, (r, (e, _ns, base)) in enumerate(zip(raws, lay)):
-            m = bytearray(r)
-            pack3 = _PACK3[e]
-            pack3(m, base + O_W, *w2[j])
-            pack3(m, base + O_F, *f2[j])
-            for terms, x, off in ((self._gyro_terms, wl[j], O_WCOV), (self._accel_terms, fl[j], O_FCOV)):
-                if terms is None:
-                    continue
-                cov = list(struct.unpack_from(e + '9d', r, base + off))
-                if cov[0] == -1.0:          # "not provided": keep
-                    continue
-                var = self.injected_variance(terms, x, float(dts[j]))
-                cov[0] += var[0]
-                cov[4] += var[1]
-                cov[8] += var[2]
-                struct.pack_into(e + '9d', m, base + off, *cov)
-            out.append(bytes(m))
+            out.append(self._grafted_bytes(r, e, base, wl[j], fl[j], w2[j], f2[j], float(dts[j])))
             if self.audit:
                 self._acc.add(int(stamps[j]), float(dts[j]), res.components[j])
         self._t_ref = float(t[-1])
