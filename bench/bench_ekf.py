@@ -8,6 +8,7 @@
         NEES (21 and 9 states) and NIS of the `all` case of a grade over many seeds, time-averaged,
         with their 95 % chi-square bounds.
     ... --observability [--minutes 60] [--plot results/ekf_observability.png]
+    ... --observability --sweep [--minutes 10]   (biases only: 12 seeds x both z signs, tau inf and 1 h)
         constant tactical biases and scale factors on the turning drive: estimates over time.
     ... --rtk [--minutes 57]
         the real KF-GINS RTK drive (../shared/data/kf-gins-rtk/GNSS-RTK.txt): spline trajectory as
@@ -254,6 +255,41 @@ def observability(a):
         print(f'  plot: {p}')
 
 
+def observability_sweep(a):
+    """Constant tactical biases only (1 sigma), 12 seeds x both signs of the z gyro bias, filter
+    model random constant (consistent with the injection) and Gauss-Markov 1 h (the grade files')."""
+    from gnss_ins_ekf.imu_model import TABLE_III
+    tac = TABLE_III['tactical']
+    minutes = a.minutes
+    print(f'constant tactical biases, {minutes:g} min drives: estimate/true at the end (forward)')
+    print('  seed sign_gz  tau   b_gx  b_gy  b_gz  b_ax  b_ay  b_az  sd(b_gz)/sigma')
+    worst = {}
+    for seed in range(1, 13):
+        a.seed = seed
+        drive, t, dth, dvl, truth, gi = drive_inputs(a)
+        fix = gnss(t, truth, gi, 3)
+        for sgz in (1.0, -1.0):
+            bg = np.array([1.0, -1.0, sgz]) * tac['gbias']
+            ba = np.array([-1.0, 1.0, 1.0]) * tac['abias']
+            for tau in (np.inf, 3600.0):
+                cfg = ekf.EkfConfig(lever_arm=LEVER, imu_rate=a.rate)
+                _, fwd, _ = ekf.run(t, dth + bg / a.rate, dvl + ba / a.rate, fix,
+                                    ImuModel.table3('tactical', tau), init_from(truth, 0), cfg, smooth=False)
+                r = fwd.sensors[-1, 0:6] / np.r_[bg, ba]
+                e = np.abs(r - 1)
+                w = worst.setdefault(tau, [0.0, 0.0, 0])
+                w[0] = max(w[0], e[[0, 1, 3, 4]].max())
+                w[1] = max(w[1], e[2])
+                w[2] += int(e[2] < 0.10)
+                print(f'  {seed:4d} {sgz:+5.0f} {tau:6g} ' + ' '.join(f'{x:5.2f}' for x in r) +
+                      f'  {fwd.sensors_std[-1, 2] / tac["gbias"]:.3f}', flush=True)
+    bound = tac['arw'] / np.sqrt(minutes * 60.0) / tac['gbias']
+    for tau, (wh, wz, nz) in worst.items():
+        print(f'  tau={tau:g}: worst horizontal error {wh:.1%}; z gyro bias worst {wz:.1%}, within 10 % in '
+              f'{nz}/24')
+    print(f'  information bound for b_gz with perfectly known heading (ARW/sqrt(T)): {bound:.1%} of 1 sigma')
+
+
 # --- real RTK drive --------------------------------------------------------------------------------
 def rtk(a):
     from graft_imu.importers import read_rtk
@@ -285,6 +321,7 @@ def main():
     ap.add_argument('--grade', default='tactical', help='grade of the consistency study')
     ap.add_argument('--consistency', action='store_true')
     ap.add_argument('--observability', action='store_true')
+    ap.add_argument('--sweep', action='store_true', help='with --observability: biases only, 12 seeds')
     ap.add_argument('--plot', default=str(ROOT / 'results' / 'ekf_observability.png'))
     ap.add_argument('--rtk', action='store_true')
     ap.add_argument('--child')
@@ -294,6 +331,9 @@ def main():
     if a.consistency:
         a.minutes = a.minutes or 10.0
         return consistency(a)
+    if a.observability and a.sweep:
+        a.minutes = a.minutes or 10.0
+        return observability_sweep(a)
     if a.observability:
         a.minutes = a.minutes or 60.0
         return observability(a)

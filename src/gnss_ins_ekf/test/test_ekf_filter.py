@@ -146,33 +146,84 @@ def test_streaming_chunked_and_batch_are_bit_identical(drive):
 
 
 def test_constant_biases_observable_after_10_min(drive):
-    """Acceptance: constant tactical gyro and accel biases (1 sigma, mixed signs) after 10 min.
+    """Acceptance: constant tactical gyro and accel biases (1 sigma, mixed signs) after 10 min, with
+    the filter's IMU model consistent with what was injected (random constants: tau = inf).
 
-    Horizontal axes within 10 %.  Vertical: the z gyro bias within 20 % (the filter's own 1-sigma
-    after 10 min is ~40 % of the value, so 10 % cannot be promised); the z accel bias cannot be
-    separated from the z accel scale factor on a level vehicle (f_z = -g), so the filter splits the
-    vertical error by the prior ratio sigma_b^2 / (sigma_b^2 + (g sigma_s)^2) and their sum
-    b_z - g s_z is what is estimated (within 10 %).
+    Horizontal axes and the z gyro bias within 10 %.  The z accel bias cannot be separated from the
+    z accel scale factor on a land vehicle (f_z ~ -g throughout; see
+    test_vertical_accel_bias_and_scale_factor_are_indistinguishable): the filter splits the vertical
+    error by its prior ratio sigma_b^2 / (sigma_b^2 + (g sigma_s)^2) and their combination
+    b_z - g s_z is what is estimated (within 10 %).  With the Gauss-Markov model of the grade files
+    (tau = 1 h: the filter forgets) this drive gives horizontal within 10 % and z gyro within 20 %.
+    Over 12 seeds x both z signs (bench/bench_ekf.py --observability --sweep): tau = inf worst
+    horizontal 5.4 %, z gyro within 10 % in 21/24 (worst 14 %); tau = 1 h worst horizontal 15 %,
+    z gyro within 10 % in 12/24 (worst 34 %).
     """
     tac = TABLE_III['tactical']
     bg = np.array([1.0, -1.0, 1.0]) * tac['gbias']
     ba = np.array([-1.0, 1.0, 1.0]) * tac['abias']
     dt = 1 / RATE
-    f, fwd, sm = ekf.run(drive.t, drive.dth + bg * dt, drive.dvl + ba * dt, drive.fixes(0.01),
-                         ImuModel.table3('tactical'), drive.init(), _cfg())
-    est = fwd.sensors[-1]
-    rg = est[0:3] / bg
-    ra = est[3:6] / ba
-    print('\nbias estimate / true after 10 min: gyro', rg, 'accel', ra)
-    assert np.all(np.abs(rg[:2] - 1) < 0.10) and abs(rg[2] - 1) < 0.20
-    assert np.all(np.abs(ra[:2] - 1) < 0.10)
+    dth, dvl = drive.dth + bg * dt, drive.dvl + ba * dt
     g = earth.gravity(drive.truth.lat[0], drive.truth.h[0])
     split = tac['abias'] ** 2 / (tac['abias'] ** 2 + (g * tac['asf']) ** 2)
-    assert abs(ra[2] - split) < 0.05
-    assert abs((est[5] - g * est[11]) / ba[2] - 1) < 0.10
-    # errors inside 3 filter sigmas
-    err = est[0:6] - np.r_[bg, ba]
-    assert np.all(np.abs(err[:5]) < 3 * fwd.sensors_std[-1, 0:5])
+    for tau, tol_gz in ((np.inf, 0.10), (3600.0, 0.20)):
+        f, fwd, sm = ekf.run(drive.t, dth, dvl, drive.fixes(0.01), ImuModel.table3('tactical', tau), drive.init(),
+                             _cfg(), smooth=False)
+        est = fwd.sensors[-1]
+        rg = est[0:3] / bg
+        ra = est[3:6] / ba
+        print(f'\nfilter tau={tau:g} s: bias estimate / true after 10 min: gyro', rg, 'accel', ra)
+        assert np.all(np.abs(rg[:2] - 1) < 0.10) and abs(rg[2] - 1) < tol_gz
+        assert np.all(np.abs(ra[:2] - 1) < 0.10)
+        assert abs(ra[2] - split) < 0.05
+        assert abs((est[5] - g * est[11]) / ba[2] - 1) < 0.10
+        # errors inside 3 filter sigmas
+        err = est[0:6] - np.r_[bg, ba]
+        assert np.all(np.abs(err[:5]) < 3 * fwd.sensors_std[-1, 0:5])
+        if tau == np.inf:
+            # Information bound: even with the heading known perfectly at every instant, a constant
+            # z gyro bias under angle random walk N is known to N / sqrt(T) at best (the slope of a
+            # drifting random walk).  A filter claiming less would be inconsistent; 10 min of tactical
+            # ARW give 0.098 deg/h = 9.8 % of the 1-sigma bias, so "within 10 %" is at 1 sigma of
+            # the ideal estimator when the data carry the noise the model assumes.
+            bound = tac['arw'] / np.sqrt(drive.t[-1] - drive.t[0])
+            assert 0.09 < bound / tac['gbias'] < 0.10
+            assert fwd.sensors_std[-1, 2] > bound
+
+
+def test_vertical_accel_bias_and_scale_factor_are_indistinguishable(drive):
+    """Why the z accel bias cannot be estimated on its own on a land vehicle: two different truths,
+    (b_z, s_z) = (b, 0) and (b + g s, s) with s = 1 sigma of the tactical scale factor, have the same
+    b_z + s_z f_z at f_z = -g.  Their IMU streams differ by s (f_z + g), at most 1e-4 m/s^2 on the
+    whole drive (1 % of the per-sample white noise of a tactical accel), while the z biases differ by
+    59 %.  The filter's estimates of both runs agree to a few % of b, so at least one of them is off
+    by > 25 %; any estimator fed either stream is in the same position."""
+    tac = TABLE_III['tactical']
+    b, s = tac['abias'], tac['asf']
+    g = earth.gravity(drive.truth.lat[0], drive.truth.h[0])
+    dt = 1 / RATE
+    fz = drive.dvl[:, 2] / dt
+    imu = ImuModel.table3('tactical', np.inf)
+    dvl_a = drive.dvl.copy()
+    dvl_a[:, 2] += b * dt
+    dvl_b = drive.dvl.copy()
+    dvl_b[:, 2] = drive.dvl[:, 2] * (1 + s) + (b + g * s) * dt
+    diff = np.abs(dvl_b[:, 2] - dvl_a[:, 2]) / dt
+    assert diff.max() < 1e-4 < 0.01 * tac['vrw'] * np.sqrt(RATE)
+    assert abs(np.mean(fz) + g) < 0.01
+    est = []
+    for dvl in (dvl_a, dvl_b):
+        _, fwd, _ = ekf.run(drive.t, drive.dth, dvl, drive.fixes(0.01), imu, drive.init(), _cfg(), smooth=False)
+        est.append(fwd.sensors[-1])
+    ea, eb = est
+    print('\nz accel bias estimate / b: truth (b, 0):', ea[5] / b, ' truth (b + g s, s):', eb[5] / b,
+          ' true ratio of the second', (b + g * s) / b)
+    assert abs(ea[5] - eb[5]) < 0.05 * b                  # the filter cannot tell them apart
+    assert (b + g * s) / b - 1 > 0.5                      # although the truths differ by > 50 %
+    assert max(abs(ea[5] / b - 1), abs(eb[5] / (b + g * s) - 1)) > 0.25
+    # what the data do determine: b_z - g s_z, the same for both and estimated within 10 %
+    for e in est:
+        assert abs((e[5] - g * e[11]) / b - 1) < 0.10
 
 
 def test_scale_factors_converge_on_the_turning_drive(drive):
