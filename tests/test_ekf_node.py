@@ -417,7 +417,7 @@ def test_bad_input_parameters_reach_the_filter(tmp_path):
     EkfStream (as in the node and in batch mode): right after an IMU gap the position variance the
     gap model adds scales with the square of its sigmas (x4 sigmas -> x16 variance, exactly)."""
     p = tmp_path / 'gap'
-    ekf_bags.make_bag(p, duration=20.0, rate=100.0, seed=6, drop=(1000, 1040))
+    truth = ekf_bags.make_bag(p, duration=20.0, rate=100.0, seed=6, drop=(1000, 1040))
     d = ekf_bags.decode_bag(p)
     sig = {}
     for scale in (0.0, 1.0, 4.0):
@@ -440,6 +440,15 @@ def test_bad_input_parameters_reach_the_filter(tmp_path):
         k = int(np.searchsorted(ns, d['imu_ns'][1040]))     # the first sample after the gap
         assert st.counts()['imu']['gaps'] == 1 and ns[k] == d['imu_ns'][1040]
         sig[scale] = rows[k, ekf_node.R_STD]              # north position sigma
+        if scale == 1.0:
+            # exact truth (the samples after the gap carry their true rates): the clean-IMU solution
+            # bridges the 0.41-s gap within the default gap model's 3 sigma, and within 5 cm
+            kt = int(np.searchsorted(truth.imu_ns, ns[k]))
+            assert truth.imu_ns[kt] == ns[k]
+            err = earth.geodetic_to_ned(rows[k, 0], rows[k, 1], rows[k, 2], truth.ref.lat[kt], truth.ref.lon[kt],
+                                        truth.ref.h[kt])
+            assert np.all(np.abs(err) < 3 * rows[k, ekf_node.R_STD:ekf_node.R_STD + 3]), (err, rows[k, 10:13])
+            assert np.linalg.norm(err) < 0.05, err
         assert st.filter.bad_input.gate_reset_after == 0
     added = {s_: sig[s_] ** 2 - sig[0.0] ** 2 for s_ in (1.0, 4.0)}
     assert added[1.0] > 0 and added[4.0] / added[1.0] == pytest.approx(16.0, rel=1e-6), sig

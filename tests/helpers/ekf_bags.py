@@ -2,7 +2,8 @@
 
 - ``make_bag(path, duration, rate, ...)``: a synthetic base bag (graft_imu.basebag: seeded
   SyntheticDrive, /imu/reference, /gnss/fix, /reference/odometry, /datum), optionally with bad
-  input: a NaN IMU sample, a run of missing IMU samples (a time gap), fixes with zero covariance.
+  input: a NaN IMU sample, a run of missing IMU samples (a time gap: the samples after it keep their
+  true rates), fixes with zero covariance.
 - ``decode_bag(path, window)``: the bag's messages decoded with rosbags (not with the node's CDR
   code), in log-time order, restricted to the player's window ``[t0 + start, t0 + end]``.
 - ``batch(decoded, imu_model, config)``: the batch EKF on those arrays, converted the way
@@ -30,7 +31,7 @@ def make_bag(path, duration=150.0, rate=100.0, seed=3, nan_at=None, drop=None, z
         keep[drop[0]:drop[1]] = False
         r = d.ref
         d.ref = basebag.Reference(r.lat[keep], r.lon[keep], r.h[keep], r.v_ned[keep], r.q_nb[keep], r.w_nb_b[keep])
-        d.dt = np.diff(np.concatenate([[d.imu_ns[0] - round(NS / rate)], d.imu_ns[keep]])) / 1e9
+        d.dt = d.dt[keep]     # each kept sample keeps its own rate: what an IMU that lost samples sends
         d.imu_ns, d.dtheta, d.dvel = d.imu_ns[keep], d.dtheta[keep], d.dvel[keep]
     if len(zero_cov):
         d.gnss.sigma_ned[list(zero_cov)] = 0.0
