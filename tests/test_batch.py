@@ -163,3 +163,14 @@ def test_a_dying_worker_is_reported_not_waited_for(bag, tmp_path, monkeypatch):
     with pytest.raises(X.ChainFailure, match='a worker process died .* while running .*tactical-awn'):
         B.run_chains(chains, cfg, facts, tmp_path, progress=False, jobs=2)
     assert time.monotonic() - t0 < 60
+
+
+def test_warm_up_runs_and_writes_nothing(bag, data, tmp_path):
+    """The parent's warm-up before the workers fork really runs a chain's code (a silent failure
+    would only cost time, so it is checked here) and leaves the results directory untouched."""
+    cfg = X.load_config()
+    facts = X.bag_facts(bag, cfg['player'])
+    out = tmp_path / 'res'
+    out.mkdir()
+    assert B.warm_up(data, X.plan_chains(cfg), cfg, facts, out) is True
+    assert list(out.iterdir()) == []

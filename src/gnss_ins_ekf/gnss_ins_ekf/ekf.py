@@ -512,8 +512,8 @@ class EkfConfig:
         """Chi-square (3 dof) NIS threshold of ``gate_probability`` (inf when 1)."""
         if self.gate_probability >= 1.0:
             return math.inf
-        from scipy.stats import chi2
-        return float(chi2.ppf(self.gate_probability, 3))
+        from scipy.special import chdtri     # = scipy.stats.chi2.ppf(p, 3), without importing scipy.stats (1-5 s)
+        return float(chdtri(3, 1.0 - self.gate_probability))
 
 
 @dataclasses.dataclass(frozen=True)

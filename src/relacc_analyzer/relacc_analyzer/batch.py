@@ -34,6 +34,7 @@ import dataclasses
 import multiprocessing
 import os
 import struct
+import tempfile
 import time
 from pathlib import Path
 
@@ -319,6 +320,35 @@ def run_chain(data, chain, cfg, facts, out, exact_stream=False):
 _DATA = None
 
 
+def warm_up(data, chains, cfg, facts, out):
+    """Before the workers fork: the imports and compiled kernels (numba cache) of a chain, loaded
+    once in the parent on the first two seconds of the data, instead of once in every worker.
+    Returns whether it ran (it never raises: a real chain reports any problem itself)."""
+    from . import experiment as X
+    n = int(min(data.imu_ns.size, 2 * 200))
+    if n < 4:
+        return False
+    k = data.imu_ns[n - 1]
+    small = dataclasses.replace(data, imu_ns=data.imu_ns[:n], gyro=data.gyro[:n], acc=data.acc[:n],
+                                q_xyzw=data.q_xyzw[:n], q_cov0=data.q_cov0[:n],
+                                fixes=[f for f in data.fixes if f[0] <= k])
+    chain = next((c for c in chains if c.error_class == 'all'), chains[0])
+    try:
+        keep, gyro, acc, _ = graft(small, chain.error_class, chain.grade_spec, chain.graft_seed,
+                                   cfg['correlation_time'], cfg['graft'].get('nominal_rate', 0.0))
+        with tempfile.TemporaryDirectory() as tmp:
+            params, _ = X.ekf_params(chain, cfg, facts, Path(tmp) / chain.name)
+            o = ekf_options(params)
+            from gnss_ins_ekf.ekf_node import warm_up as ekf_warm_up
+            ekf_warm_up(o['imu_model'], o['config'])
+            run_ekf(o, small, params['init'], small.imu_ns[keep], gyro, acc, small.q_xyzw[keep],
+                    small.q_cov0[keep])
+        from . import nav_errors, runs  # noqa: F401  (imported by every chain)
+    except Exception:   # a warm-up never decides anything: the real chain reports the problem
+        return False
+    return True
+
+
 def _worker(args):
     chain, cfg, facts, out, exact = args
     return run_chain(_DATA, chain, cfg, facts, out, exact)
@@ -345,6 +375,7 @@ def run_chains(chains, cfg, facts, out, progress=True, jobs=None, exact_stream=F
                 X.say(f'batch run {k + 1}/{total} {chains[k].name} done in {records[k]["duration_s"]:.1f} s')
         return records
     _DATA = data
+    warm_up(data, chains, cfg, facts, out)
     from concurrent.futures import ProcessPoolExecutor
     from concurrent.futures.process import BrokenProcessPool
     ex = ProcessPoolExecutor(min(jobs, total), mp_context=multiprocessing.get_context('fork'))

@@ -16,6 +16,22 @@ CLASS_NAMES = {'none': 'none (clean)', 'abias': 'accel bias', 'asf': 'accel scal
 assert set(CLASS_COLORS) == set(ERROR_CLASSES)
 
 
+def render(jobs, workers=1):
+    """Draw ``jobs`` = [(function, args), ...] (functions of this module), in ``workers`` processes
+    when more than one (matplotlib is not thread-safe; the figures are independent).  Same files."""
+    jobs = list(jobs)
+    if workers <= 1 or len(jobs) <= 1:
+        for fn, args in jobs:
+            fn(*args)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    _pyplot()                   # imported once here, inherited by the forked workers
+    with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=multiprocessing.get_context('fork')) as ex:
+        for f in [ex.submit(fn, *args) for fn, args in jobs]:
+            f.result()          # re-raises a worker's exception here
+
+
 def _pyplot():
     import matplotlib
     matplotlib.use('Agg')

@@ -271,21 +271,27 @@ def write_outputs(out, results, ref_desc, ratios, settings, progress=True):
     figs = {}
     if settings.figures:
         from . import plots
+        jobs = []
         for key, by_class in grp.items():
             for gname, idx in ne.GROUPS.items():
                 name = _stem('adev', key, gname) + '.png'
                 curves = {cls: (r.taus, r.adev[:, list(idx)]) for cls, r in by_class.items()}
-                plots.adev_figure(out / name, f'ADEV of the {gname} errors, {_title(key)}',
-                                  curves, [ne.LABELS[i] for i in idx], ne.UNITS[idx[0]], settings.band)
+                jobs.append((plots.adev_figure, (out / name, f'ADEV of the {gname} errors, {_title(key)}',
+                                                 curves, [ne.LABELS[i] for i in idx], ne.UNITS[idx[0]],
+                                                 settings.band)))
                 figs.setdefault(key, []).append(name)
             if ratios.get(key):
                 name = _stem('ratio', key) + '.png'
-                plots.ratio_figure(out / name,
-                                   f'Impact ratio eq. (20), {settings.band[0]:g}-{settings.band[1]:g} s, '
-                                   f'{_title(key)}',
-                                   {c: v[0] for c, v in ratios[key].items()}, ne.CHANNELS)
+                jobs.append((plots.ratio_figure, (out / name,
+                                                  f'Impact ratio eq. (20), {settings.band[0]:g}-{settings.band[1]:g} '
+                                                  f's, {_title(key)}',
+                                                  {c: v[0] for c, v in ratios[key].items()}, ne.CHANNELS)))
                 figs[key].append(name)
-            _say(progress, f'[{PROG}] figures for {_title(key)} written')
+        t = time.perf_counter()
+        workers = settings.workers or A.default_workers()
+        plots.render(jobs, workers)
+        _say(progress, f'[{PROG}] {len(jobs)} figures written ({time.perf_counter() - t:.1f} s, '
+                       f'{min(workers, len(jobs))} processes)')
         files['figures'] = [n for v in figs.values() for n in v]
 
     md = ['# Relative-accuracy report', '',

@@ -126,8 +126,13 @@ def test_bag_reference_gives_the_same_tables(experiment, reported, tmp_path):
 
 def test_parallel_runs_give_the_same_files(experiment, reported, tmp_path):
     exp, _truth = experiment
-    assert report.main([str(exp), '-o', str(tmp_path), '--jobs', '1', '--no-figures', '-q']) == 0
+    assert report.main([str(exp), '-o', str(tmp_path), '--jobs', '1', '-q']) == 0
     for name in ('rmse.csv', 'adev.csv', 'ratios.csv'):
+        assert (tmp_path / name).read_bytes() == (reported[0] / name).read_bytes(), name
+    # figures: drawn in one process here, in worker processes in `reported` (2 on a 2-core machine)
+    pngs = sorted(p.name for p in reported[0].glob('*.png'))
+    assert len(pngs) >= 4 and pngs == sorted(p.name for p in tmp_path.glob('*.png'))
+    for name in pngs:
         assert (tmp_path / name).read_bytes() == (reported[0] / name).read_bytes(), name
 
 
