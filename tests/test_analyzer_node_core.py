@@ -368,6 +368,9 @@ def test_estimate_rate_and_adev_document():
     assert an.estimate_rate(st) == 300.0
     assert an.estimate_rate(np.arange(10) * 7_000_000) == pytest.approx(1e9 / 7e6, rel=1e-15)
     assert an.estimate_rate([5]) is None
+    # unsorted, with duplicates: the same rate as the sorted unique stamps
+    mixed = np.concatenate([st[150:], st[:150], st[10:20]])
+    assert an.estimate_rate(mixed) == 300.0 and an.estimate_rate([7, 7, 7]) is None
     res = A.AdevResult(np.array([0.005, 0.01]), np.array([[1.0] * 9, [np.nan] * 9]),
                        np.ones((2, 9), np.int64), np.zeros(9, np.int64), 100, 200.0)
     doc = an.adev_document(res, 3, {'grid': 'octave'})

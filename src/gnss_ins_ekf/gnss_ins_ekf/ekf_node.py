@@ -333,9 +333,8 @@ def solution_to_ros(lat, lon, h, v_ned, q_nb, std, gyro_flu, datum, rate_var):
     v_ned = np.asarray(v_ned, dtype=np.float64)
     std = np.asarray(std, dtype=np.float64)
     n = lat.shape[0]
-    pos = frames.geodetic_to_map(lat, lon, h, datum)
-    q = frames.q_nb_to_map_ros(q_nb, lat, lon, datum)   # w.r.t. the map axes (docs/conventions.md)
-    v_body = frames.ned_velocity_to_body_flu(v_ned, q_nb)
+    # position in map, orientation w.r.t. the map axes (docs/conventions.md), body FLU velocity
+    pos, q, v_body = frames.odometry_pose_twist(lat, lon, h, v_ned, q_nb, datum)
     w_in = earth.earth_rate_ned(lat) + earth.transport_rate_ned(lat, h, v_ned)
     q_bn = att.quat_conj(q_nb)
     w_nb = np.asarray(gyro_flu, dtype=np.float64) - frames.frd_to_flu(att.quat_rotate(q_bn, w_in))

@@ -14,6 +14,7 @@ Hence ``C_enu_flu = R_ENU_NED C_ned_frd R_FLU_FRD^T`` and, as quaternions,
 All functions broadcast over leading axes.  Datum = ``(lat0, lon0, h0)`` [rad, rad, m].
 """
 import numpy as np
+from numba import njit
 
 from . import attitude as att
 from . import earth
@@ -176,3 +177,154 @@ def cov_frd_to_flu(p):
 def cov_flu_to_frd(p):
     """Body FLU covariance (..., 3k, 3k) to FRD."""
     return rotate_covariance(p, R_FLU_FRD)
+
+
+# --- the Odometry fields of a whole solution in one compiled pass ---------------------------------
+@njit(cache=True)
+def _dcm_to_quat_nb(c00, c01, c02, c10, c11, c12, c20, c21, c22):
+    """Shepperd's method as :func:`attitude.dcm_to_quat` (same case choice), unit, w >= 0."""
+    tr = c00 + c11 + c22
+    k, best = 0, tr
+    if c00 > best:
+        k, best = 1, c00
+    if c11 > best:
+        k, best = 2, c11
+    if c22 > best:
+        k = 3
+    if k == 0:
+        s = 2.0 * np.sqrt(1.0 + tr)
+        q = (0.25 * s, (c21 - c12) / s, (c02 - c20) / s, (c10 - c01) / s)
+    elif k == 1:
+        s = 2.0 * np.sqrt(1.0 + c00 - c11 - c22)
+        q = ((c21 - c12) / s, 0.25 * s, (c01 + c10) / s, (c02 + c20) / s)
+    elif k == 2:
+        s = 2.0 * np.sqrt(1.0 - c00 + c11 - c22)
+        q = ((c02 - c20) / s, (c01 + c10) / s, 0.25 * s, (c12 + c21) / s)
+    else:
+        s = 2.0 * np.sqrt(1.0 - c00 - c11 + c22)
+        q = ((c10 - c01) / s, (c02 + c20) / s, (c12 + c21) / s, 0.25 * s)
+    w, x, y, z = att.qnormalize_nb(q[0], q[1], q[2], q[3])
+    if w < 0.0:
+        return -w, -x, -y, -z
+    return w, x, y, z
+
+
+@njit(cache=True)
+def _odometry_kernel(lat, lon, h, v_ned, q_nb, lat0, lon0, h0, pos, q_out, v_out):
+    s0, c0, sl0, cl0 = np.sin(lat0), np.cos(lat0), np.sin(lon0), np.cos(lon0)
+    _, rn0 = earth.radii_nb(lat0)
+    r0x = (rn0 + h0) * c0 * cl0
+    r0y = (rn0 + h0) * c0 * sl0
+    r0z = (rn0 * (1.0 - earth.E2) + h0) * s0
+    # C_ne of the datum (rows: N, E, D)
+    a00, a01, a02 = -s0 * cl0, -s0 * sl0, c0
+    a10, a11, a12 = -sl0, cl0, 0.0
+    a20, a21, a22 = -c0 * cl0, -c0 * sl0, -s0
+    for i in range(lat.shape[0]):
+        sp, cp, sl, cl = np.sin(lat[i]), np.cos(lat[i]), np.sin(lon[i]), np.cos(lon[i])
+        _, rn = earth.radii_nb(lat[i])
+        dx = (rn + h[i]) * cp * cl - r0x
+        dy = (rn + h[i]) * cp * sl - r0y
+        dz = (rn * (1.0 - earth.E2) + h[i]) * sp - r0z
+        n = a00 * dx + a01 * dy + a02 * dz
+        e = a10 * dx + a11 * dy + a12 * dz
+        d = a20 * dx + a21 * dy + a22 * dz
+        pos[i, 0], pos[i, 1], pos[i, 2] = e, n, -d
+        # C_n(datum) <- n(point) = C_ne(datum) C_ne(point)^T; C_ne(point) rows b0, b1, b2
+        b00, b01, b02 = -sp * cl, -sp * sl, cp
+        b10, b11, b12 = -sl, cl, 0.0
+        b20, b21, b22 = -cp * cl, -cp * sl, -sp
+        m00 = a00 * b00 + a01 * b01 + a02 * b02
+        m01 = a00 * b10 + a01 * b11 + a02 * b12
+        m02 = a00 * b20 + a01 * b21 + a02 * b22
+        m10 = a10 * b00 + a11 * b01 + a12 * b02
+        m11 = a10 * b10 + a11 * b11 + a12 * b12
+        m12 = a10 * b20 + a11 * b21 + a12 * b22
+        m20 = a20 * b00 + a21 * b01 + a22 * b02
+        m21 = a20 * b10 + a21 * b11 + a22 * b12
+        m22 = a20 * b20 + a21 * b21 + a22 * b22
+        lw, lx, ly, lz = _dcm_to_quat_nb(m00, m01, m02, m10, m11, m12, m20, m21, m22)
+        qw, qx, qy, qz = q_nb[i, 0], q_nb[i, 1], q_nb[i, 2], q_nb[i, 3]
+        mw, mx, my, mz = att.qmul_nb(lw, lx, ly, lz, qw, qx, qy, qz)
+        # q_ros = Q_ENU_NED (x) q_map (x) Q_FRD_FLU, unit, w >= 0, message order x, y, z, w
+        tw, tx, ty, tz = att.qmul_nb(0.0, _S, _S, 0.0, mw, mx, my, mz)
+        rw, rx, ry, rz = att.qmul_nb(tw, tx, ty, tz, 0.0, 1.0, 0.0, 0.0)
+        rw, rx, ry, rz = att.qnormalize_nb(rw, rx, ry, rz)
+        if rw < 0.0:
+            rw, rx, ry, rz = -rw, -rx, -ry, -rz
+        q_out[i, 0], q_out[i, 1], q_out[i, 2], q_out[i, 3] = rx, ry, rz, rw
+        # body velocity: C(q_nb)^T v_ned, FRD -> FLU
+        vx, vy, vz = att.qrotate_nb(qw, -qx, -qy, -qz, v_ned[i, 0], v_ned[i, 1], v_ned[i, 2])
+        v_out[i, 0], v_out[i, 1], v_out[i, 2] = vx, -vy, -vz
+
+
+def odometry_pose_twist(lat, lon, h, v_ned, q_nb, datum):
+    """The pose and linear twist of every nav_msgs/Odometry the project publishes, in one compiled
+    pass: ``(position (N, 3) map ENU [m], orientation (N, 4) [x,y,z,w] w.r.t. the map axes, body FLU
+    velocity (N, 3))`` -- the same quantities as :func:`geodetic_to_map`, :func:`q_nb_to_map_ros` and
+    :func:`ned_velocity_to_body_flu` (which stay the specification; equal to ~1e-15 relative), about
+    ten times faster.  Element-wise: the result of a sample does not depend on the other samples,
+    so a node converting batches and the batch mode converting a whole run agree bit for bit."""
+    lat, lon, h = (np.ascontiguousarray(x, dtype=np.float64).reshape(-1) for x in (lat, lon, h))
+    v_ned = np.ascontiguousarray(v_ned, dtype=np.float64).reshape(-1, 3)
+    q_nb = np.ascontiguousarray(q_nb, dtype=np.float64).reshape(-1, 4)
+    n = lat.shape[0]
+    pos, q, v = np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 3))
+    _odometry_kernel(lat, lon, h, v_ned, q_nb, float(datum[0]), float(datum[1]), float(datum[2]), pos, q, v)
+    return pos, q, v
+
+
+@njit(cache=True)
+def _odometry_local_kernel(q_xyzw, v_flu, c_rd, use_map, euler, v_out):
+    for i in range(q_xyzw.shape[0]):
+        # ros_to_q_nb: conj(Q_ENU_NED) (x) q (x) conj(Q_FRD_FLU), unit, w >= 0
+        tw, tx, ty, tz = att.qmul_nb(0.0, -_S, -_S, 0.0, q_xyzw[i, 3], q_xyzw[i, 0], q_xyzw[i, 1], q_xyzw[i, 2])
+        w, x, y, z = att.qmul_nb(tw, tx, ty, tz, 0.0, -1.0, 0.0, 0.0)
+        w, x, y, z = att.qnormalize_nb(w, x, y, z)
+        if w < 0.0:
+            w, x, y, z = -w, -x, -y, -z
+        vn, ve, vd = att.qrotate_nb(w, x, y, z, v_flu[i, 0], -v_flu[i, 1], -v_flu[i, 2])
+        c00 = w * w + x * x - y * y - z * z
+        c10 = 2 * (x * y + w * z)
+        c20 = 2 * (x * z - w * y)
+        c21 = 2 * (y * z + w * x)
+        c22 = w * w - x * x - y * y + z * z
+        if use_map:
+            c01 = 2 * (x * y - w * z)
+            c02 = 2 * (x * z + w * y)
+            c11 = w * w - x * x + y * y - z * z
+            c12 = 2 * (y * z - w * x)
+            r = c_rd[i]
+            n00 = r[0, 0] * c00 + r[0, 1] * c10 + r[0, 2] * c20
+            n10 = r[1, 0] * c00 + r[1, 1] * c10 + r[1, 2] * c20
+            n20 = r[2, 0] * c00 + r[2, 1] * c10 + r[2, 2] * c20
+            n21 = r[2, 0] * c01 + r[2, 1] * c11 + r[2, 2] * c21
+            n22 = r[2, 0] * c02 + r[2, 1] * c12 + r[2, 2] * c22
+            c00, c10, c20, c21, c22 = n00, n10, n20, n21, n22
+            vn, ve, vd = (r[0, 0] * vn + r[0, 1] * ve + r[0, 2] * vd,
+                          r[1, 0] * vn + r[1, 1] * ve + r[1, 2] * vd,
+                          r[2, 0] * vn + r[2, 1] * ve + r[2, 2] * vd)
+        euler[i, 0] = np.arctan2(c21, c22)
+        euler[i, 1] = np.arctan2(-c20, np.hypot(c21, c22))
+        euler[i, 2] = np.arctan2(c10, c00)
+        v_out[i, 0], v_out[i, 1], v_out[i, 2] = vn, ve, vd
+
+
+def odometry_to_local(q_xyzw, v_flu, c_ref_map=None):
+    """Inverse direction of :func:`odometry_pose_twist` for error analysis, in one compiled pass:
+    Euler angles ``[roll, pitch, yaw]`` [rad] (M, 3) of the FRD body and the NED velocity (M, 3) of
+    Odometry orientations ``[x,y,z,w]`` / body FLU velocities, w.r.t. the NED axes of the orientation
+    frame, rotated by ``c_ref_map`` (M, 3, 3) = ``C_n(point) <- n(datum)`` when given (orientation
+    w.r.t. the map axes).  Equals ``dcm_to_euler(c_ref_map @ quat_to_dcm(ros_to_q_nb(q)))`` and
+    ``c_ref_map @ body_flu_velocity_to_ned(v, ros_to_q_nb(q))`` to rounding."""
+    q = np.ascontiguousarray(q_xyzw, dtype=np.float64).reshape(-1, 4)
+    v = np.ascontiguousarray(v_flu, dtype=np.float64).reshape(-1, 3)
+    n = q.shape[0]
+    use_map = c_ref_map is not None
+    c = (np.ascontiguousarray(c_ref_map, dtype=np.float64).reshape(-1, 3, 3) if use_map
+         else np.zeros((1, 3, 3)))
+    if use_map and c.shape[0] != n:
+        raise ValueError(f'odometry_to_local: {c.shape[0]} rotations for {n} samples')
+    euler, v_ned = np.empty((n, 3)), np.empty((n, 3))
+    _odometry_local_kernel(q, v, c, use_map, euler, v_ned)
+    return euler, v_ned

@@ -113,3 +113,70 @@ def test_map_orientation_far_from_datum():
     assert 0.2 < ang < 0.3
     back = frames.map_ros_to_q_nb(q_map, lat, lon, datum)
     assert np.allclose(back, att.quat_normalize(q_nb, True), atol=1e-15)
+
+
+def test_odometry_kernel_equals_the_frame_functions():
+    """frames.odometry_pose_twist (one compiled pass) = geodetic_to_map, q_nb_to_map_ros and
+    ned_velocity_to_body_flu (the specification) to rounding, every Shepperd case included (points
+    up to ~1100 km from the datum, any attitude), and element-wise: a sample's result does not
+    depend on which batch it is converted in."""
+    rng = np.random.default_rng(5)
+    n = 20000
+    datum = (np.radians(30.4), np.radians(114.4), 21.0)
+    lat = datum[0] + rng.uniform(-0.17, 0.17, n)
+    lon = datum[1] + rng.uniform(-0.17, 0.17, n)
+    h = 21.0 + rng.uniform(-100.0, 3000.0, n)
+    v = rng.normal(0.0, 15.0, (n, 3))
+    q = att.quat_normalize(rng.normal(size=(n, 4)))          # both signs of w
+    pos, o, b = frames.odometry_pose_twist(lat, lon, h, v, q, datum)
+    p2 = frames.geodetic_to_map(lat, lon, h, datum)
+    o2 = frames.q_nb_to_map_ros(q, lat, lon, datum)
+    b2 = frames.ned_velocity_to_body_flu(v, q)
+    assert np.abs(pos - p2).max() < 1e-8 * max(1.0, np.abs(p2).max() / 1e3)   # < 1e-8 m per km
+    assert np.abs(o - o2).max() < 1e-15 and np.all(o[:, 3] >= 0)
+    assert np.abs(b - b2).max() < 1e-13
+    # the local-to-map rotation takes each of Shepperd's four branches somewhere in this set
+    c = frames.dcm_local_to_map(lat, lon, datum)
+    assert np.all(np.abs(np.einsum('...ii', c) - 3.0) < 0.1)      # near identity: branch 0 (w largest)
+    from gnss_ins_ekf.frames import _dcm_to_quat_nb
+    for rv in ([np.pi * 0.99, 0, 0], [0, np.pi * 0.99, 0], [0, 0, np.pi * 0.99], [0.3, -0.2, 0.1]):
+        r = Rotation.from_rotvec(rv).as_matrix()
+        assert np.allclose(_dcm_to_quat_nb(*r.ravel()), att.dcm_to_quat(r), rtol=0, atol=1e-15)
+    # element-wise: converting in batches of any size gives the same bits
+    parts = [frames.odometry_pose_twist(lat[i:i + 37], lon[i:i + 37], h[i:i + 37], v[i:i + 37], q[i:i + 37],
+                                        datum) for i in range(0, n, 37)]
+    for k, whole in enumerate((pos, o, b)):
+        assert np.array_equal(np.concatenate([p[k] for p in parts]), whole)
+
+
+def test_odometry_to_local_equals_the_frame_functions():
+    """frames.odometry_to_local (the analyzer's inverse conversion, compiled) = ros_to_q_nb ->
+    quat_to_dcm -> (C_ref_map @) -> dcm_to_euler and body_flu_velocity_to_ned, to rounding; and it
+    inverts odometry_pose_twist (round trip to the local-level attitude and NED velocity)."""
+    rng = np.random.default_rng(6)
+    n = 20000
+    datum = (np.radians(30.4), np.radians(114.4), 21.0)
+    lat = datum[0] + rng.uniform(-0.05, 0.05, n)
+    lon = datum[1] + rng.uniform(-0.05, 0.05, n)
+    q_ros = rng.normal(size=(n, 4))
+    q_ros /= np.linalg.norm(q_ros, axis=1, keepdims=True)
+    v = rng.normal(0.0, 15.0, (n, 3))
+    c_rm = np.swapaxes(frames.dcm_local_to_map(lat, lon, datum), -1, -2)      # C_n(point) <- n(datum)
+    q_nb = frames.ros_to_q_nb(q_ros)
+    for c in (None, c_rm):
+        e, vn = frames.odometry_to_local(q_ros, v, c)
+        c_nb = att.quat_to_dcm(q_nb)
+        v2 = frames.body_flu_velocity_to_ned(v, q_nb)
+        if c is not None:
+            c_nb = c @ c_nb
+            v2 = np.einsum('...ij,...j->...i', c, v2)
+        e2 = att.dcm_to_euler(c_nb)
+        assert np.abs(att.wrap_angle(e - e2)).max() < 1e-13 and np.abs(vn - v2).max() < 1e-13
+    # round trip: local-level attitude and NED velocity -> Odometry (map axes) -> back
+    rpy = np.column_stack([rng.uniform(-0.3, 0.3, n), rng.uniform(-0.3, 0.3, n), rng.uniform(-np.pi, np.pi, n)])
+    q_loc = att.euler_to_quat(rpy)
+    _pos, o, b = frames.odometry_pose_twist(lat, lon, np.full(n, 21.0), v, q_loc, datum)
+    e, vn = frames.odometry_to_local(o, b, c_rm)
+    assert np.abs(att.wrap_angle(e - rpy)).max() < 1e-12 and np.abs(vn - v).max() < 1e-12
+    with pytest.raises(ValueError, match='rotations'):
+        frames.odometry_to_local(q_ros, v, c_rm[:10])

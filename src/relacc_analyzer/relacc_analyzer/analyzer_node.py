@@ -244,7 +244,9 @@ def analyze(solution: ne.Trajectory, reference, datum_rad, rate_hz: float, orien
 def estimate_rate(stamp_ns) -> float | None:
     """Sample rate [Hz] = 1e9 / median interval of the sorted unique stamps, snapped to the nearest
     integer Hz when within 1e-4 relative (None for fewer than two stamps)."""
-    s = np.unique(np.asarray(stamp_ns, dtype=np.int64))
+    s = np.asarray(stamp_ns, dtype=np.int64)
+    if s.size > 1 and not np.all(s[1:] > s[:-1]):    # already sorted and unique: the usual case
+        s = np.unique(s)
     if s.size < 2:
         return None
     rate = 1e9 / float(np.median(np.diff(s)))

@@ -236,11 +236,10 @@ def run_ekf(o, data, init_mode, ns, gyro, acc, q, qc0, exact_stream=False):
 
 def _pose_twist(lat, lon, h, v_ned, q_nb, datum):
     """The recorded fields of ``ekf_node.solution_to_ros`` (position, orientation, twist linear) by
-    the same ``frames`` calls, without the covariances the analyzer does not store (which take
-    three quarters of its time)."""
+    the same ``frames.odometry_pose_twist`` call, without the covariances the analyzer does not
+    store."""
     from gnss_ins_ekf import frames
-    return (frames.geodetic_to_map(lat, lon, h, datum), frames.q_nb_to_map_ros(q_nb, lat, lon, datum),
-            frames.ned_velocity_to_body_flu(v_ned, q_nb))
+    return frames.odometry_pose_twist(lat, lon, h, v_ned, q_nb, datum)
 
 
 def to_trajectory(stamps, sol, gyro, st, name, probe=256):

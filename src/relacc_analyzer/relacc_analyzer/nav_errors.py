@@ -185,13 +185,9 @@ def match_stamps(sol_ns, ref_ns, tolerance_ns=0):
 def _attitude_velocity(tr, c_ref_datum, orientation_frame):
     """Euler angles [rad] (M, 3) of the body w.r.t. the reference point's NED, and the NED velocity
     (M, 3) in that frame, of the samples of ``tr``; ``c_ref_datum`` (M, 3, 3) = C_n(ref) <- n(datum)."""
-    q_nb = frames.ros_to_q_nb(tr.orientation)  # body FRD w.r.t. the NED axes of the orientation frame
-    v_ned = frames.body_flu_velocity_to_ned(tr.velocity, q_nb)
-    c_nb = att.quat_to_dcm(q_nb)
-    if orientation_frame == 'map':
-        c_nb = c_ref_datum @ c_nb
-        v_ned = np.einsum('...ij,...j->...i', c_ref_datum, v_ned)
-    return att.dcm_to_euler(c_nb), v_ned
+    # body FRD w.r.t. the NED axes of the orientation frame, then (map) rotated to the point's NED
+    return frames.odometry_to_local(tr.orientation, tr.velocity,
+                                    c_ref_datum if orientation_frame == 'map' else None)
 
 
 class Reference:
