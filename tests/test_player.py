@@ -298,26 +298,3 @@ def test_clock_datum_topic_and_params_file(tmp_path, ros2run, ros_env):
     first, last = synth_bag.BASE_NS, truth['/gnss/fix'][-1][0]   # the /datum message opens the bag
     assert clock.size >= 2 and np.all(np.diff(clock) > 0)
     assert clock[0] >= first and clock[-1] <= last and clock[-1] >= last - 50_000_000
-
-
-def test_reference_limit_publishes_the_first_n(tmp_path, ros2run, ros_env):
-    """reference_limit:=3 -> the first 3 reference messages (byte-identical, eos announces 3), every
-    IMU and GNSS message as without the limit, the rest of the reference counted as skipped."""
-    bag = tmp_path / 'syn'
-    subprocess.run(['relacc-basebag', 'synthetic', '--duration', '5', '--rate', '100', '--seed', '2', '-o', str(bag),
-                    '-q'], check=True, env=ros_env)
-    from graft_imu.bagio import BagReader
-    truth = {'/imu/reference': [], '/gnss/fix': [], '/reference/odometry': []}
-    with BagReader(bag) as r:
-        for topic, _mt, t, raw in r.messages(list(truth)):
-            truth[topic].append((t, hashlib.sha256(raw).digest()))
-    n_ref = len(truth['/reference/odometry'])
-    assert n_ref > 400
-    truth['/reference/odometry'] = truth['/reference/odometry'][:3]
-    perr, summary, digests, _times = run_pair(ros2run, ros_env, tmp_path / 'sub', [f'bag:={bag}', 'reference_limit:=3'],
-                                              [IMU_T, FIX_T, ODO_T])
-    check_exact(summary, digests, truth)
-    assert f'{n_ref} messages (only the first 3 published: reference_limit)' in perr
-    assert f'skipped /reference/odometry {n_ref - 3}' in perr and 'not read on replay' not in perr
-    prc, _o, err = finish(start_player(ros2run, ros_env, f'bag:={bag}', 'reference_limit:=-1'))
-    assert prc != 0 and 'reference_limit must be >= 0' in err and 'Traceback' not in err

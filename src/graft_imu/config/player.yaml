@@ -9,7 +9,6 @@
     imu_topic: ''              # bag-side topics; '' = auto-detect by type
     gnss_topic: ''             # 'none' = do not replay
     reference_topic: ''        # 'none' = do not replay; auto needs frame_id 'map'
-    reference_limit: 0         # publish only the first N reference messages (0 = all)
     datum_topic: /datum
     start: 0.0                 # window offsets from the first message [s]; end 0 = to the end
     end: 0.0

@@ -50,10 +50,6 @@ parameters:
                       /gnss/fix; 'none' = do not replay GNSS)
   reference_topic     bag topic of nav_msgs/Odometry        (empty = auto: /reference/odometry,
                       else the only Odometry topic whose frame_id is 'map'; 'none' = off)
-  reference_limit     publish only the first N reference messages of the window (default 0 = all);
-                      the rest are read past and counted as skipped.  For a consumer that needs only
-                      the initial state (the EKF's init: reference) when nothing records the
-                      reference: half the messages of a 200 Hz replay.
   datum_topic         bag topic holding the datum NavSatFix (default /datum)
   start, end          window as offsets [s] from the first message of the bag (end 0 = to the end)
   datum               [lat_deg, lon_deg, h_m]; default: the bag's datum topic, else the first valid
@@ -80,7 +76,6 @@ PARAMS: dict[str, tuple[Any, str]] = {
     'imu_topic': ('', 'bag topic of the IMU (empty = auto-detect)'),
     'gnss_topic': ('', "bag topic of the GNSS fixes (empty = auto-detect, 'none' = off)"),
     'reference_topic': ('', "bag topic of the reference odometry (empty = auto-detect, 'none' = off)"),
-    'reference_limit': (0, 'publish only the first N reference messages (0 = all)'),
     'datum_topic': (DATUM_TOPIC, 'bag topic of the datum NavSatFix'),
     'start': (0.0, 'window start, offset from the first message [s]'),
     'end': (0.0, 'window end, offset from the first message [s] (0 = to the end)'),
@@ -217,8 +212,6 @@ def plan_playback(reader: BagReader, p: dict) -> Plan:
         raise PlanError(f'parameters start/end: need 0 <= start < end (or end 0), got {p["start"]}/{p["end"]}')
     if p['clock_period'] <= 0:
         raise PlanError('parameter clock_period must be > 0')
-    if p.get('reference_limit', 0) < 0:
-        raise PlanError(f'parameter reference_limit must be >= 0 (0 = all), got {p["reference_limit"]}')
     datum = parse_datum(p['datum'])
     notes: list[str] = []
     if reader.truncation is not None:
@@ -361,9 +354,7 @@ def _run(node, log, rosio, reader: BagReader, p: dict) -> int:
         streams[role] = sp
         if bag_topic:
             by_bag_topic[bag_topic] = sp
-            lim = p['reference_limit'] if role == 'reference' else 0
-            log.info(f'{bag_topic} [{msgtype}] -> {sp.topic}: {n} messages'
-                     + (f' (only the first {lim} published: reference_limit)' if 0 < lim < n else ''))
+            log.info(f'{bag_topic} [{msgtype}] -> {sp.topic}: {n} messages')
         else:
             log.info(f'{sp.topic}: no messages in the bag')
     datum_pub = node.create_publisher(NavSatFix, DATUM_TOPIC, rosio.LATCHED_QOS)
@@ -397,9 +388,6 @@ def _run(node, log, rosio, reader: BagReader, p: dict) -> int:
     last_sent, last_t = 0, t_start
     first_ns = plan.first_ns
     next_clock = first_ns + clock_ns
-    ref_topic = plan.roles['reference']
-    ref_left = p['reference_limit'] or -1          # messages still to publish; -1 = no limit
-    ref_skipped = 0
     if clock_pub is not None:
         from rosgraph_msgs.msg import Clock
     try:
@@ -411,11 +399,6 @@ def _run(node, log, rosio, reader: BagReader, p: dict) -> int:
             if clock_pub is not None and t >= next_clock:
                 clock_pub.publish(Clock(clock=rosio.ns_to_stamp(t)))
                 next_clock = t + clock_ns
-            if topic == ref_topic and ref_left >= 0:
-                if ref_left == 0:
-                    ref_skipped += 1
-                    continue
-                ref_left -= 1
             by_bag_topic[topic].publish(raw)
             sent += 1
             if rate > 0 or not sent & 255:
@@ -459,11 +442,8 @@ def _run(node, log, rosio, reader: BagReader, p: dict) -> int:
     for bag_topic, sp in by_bag_topic.items():
         counts.received(bag_topic, plan.counts[bag_topic])
         counts.processed(bag_topic, sp.count)
-        skipped = ref_skipped if bag_topic == ref_topic else 0
-        if skipped:
-            counts.skip(bag_topic, skipped)
-        if plan.counts[bag_topic] != sp.count + skipped:
-            counts.rejected(bag_topic, 'not read on replay', plan.counts[bag_topic] - sp.count - skipped)
+        if plan.counts[bag_topic] != sp.count:
+            counts.rejected(bag_topic, 'not read on replay', plan.counts[bag_topic] - sp.count)
     for t, n in plan.skipped.items():
         counts.skip(t, n)
     out = ', '.join(f'{sp.topic} {sp.count}' for sp in streams.values())
@@ -473,9 +453,8 @@ def _run(node, log, rosio, reader: BagReader, p: dict) -> int:
              f'writes retried on a full history: {sum(sp.blocked for sp in streams.values())}')
     if plan.truncation:
         log.warning(plan.truncation)
-    if sent + ref_skipped != plan.total:
-        raise rosio.NodeError(f'{plan.bag}: read {sent + ref_skipped} messages on replay but {plan.total} in the '
-                              'check pass')
+    if sent != plan.total:
+        raise rosio.NodeError(f'{plan.bag}: read {sent} messages on replay but {plan.total} in the check pass')
     if not ok:
         raise rosio.NodeError(f'timed out after {ack_timeout:g} s waiting for acknowledgements')
     return 0

@@ -382,10 +382,7 @@ def node_params(chain, cfg, facts, runs_dir, log_dir, bag_reference):
     player = {'bag': str(Path(facts['bag']).resolve()), 'rate': float(pc['rate']),
               'start': float(pc['start']), 'end': float(pc['end']),
               'imu_topic': roles['imu'], 'gnss_topic': roles['gnss'] or 'none',
-              'reference_topic': roles['reference'] or 'none', 'progress_period': 5.0,
-              # nothing records the reference: only the EKF's initial state needs it (its first
-              # message, as batch mode) -- half the messages of a 200 Hz replay not published
-              'reference_limit': 0 if bag_reference else 1}
+              'reference_topic': roles['reference'] or 'none', 'progress_period': 5.0}
     graft = {'error_class': chain.error_class, 'grade': '' if chain.error_class == 'none' else chain.grade_spec,
              'seed': int(chain.graft_seed), 'correlation_time': float(cfg['correlation_time']),
              'nominal_rate': float(cfg['graft'].get('nominal_rate', 0.0)),
