@@ -20,6 +20,7 @@ which the loaded 2-core CI machine can cause.  The graft nodes run without it.
 import json
 import os
 import pathlib
+import re
 import signal
 import subprocess
 import sys
@@ -199,8 +200,12 @@ def test_paced_run_with_params_file_remap_and_audit(tmp_path, procs, envs, ros2r
     assert np.array_equal(d['stamp_ns'], s_st)
     assert np.array_equal(d['angular_velocity'], ref.omega)
     assert np.array_equal(d['linear_acceleration'], acc[sel])       # gbias leaves the accel alone
-    span = (t_rx[-1] - t_rx[0]) / 1e9
-    assert 7.5 / 20 * 0.8 < span < 7.5 / 20 * 4, span                 # paced, not as fast as possible
+    # paced, not as fast as possible: the player's own publishing time (its "done:" line).  Not the
+    # arrival span at the sink: a graft node descheduled for a few hundred ms on a loaded machine
+    # releases what queued meanwhile in one batch (seen once: 1500 arrivals within 0.054 s)
+    m = re.search(r'msg/s over ([0-9.]+) s', procs.log('player'))
+    assert m and 7.5 / 20 * 0.8 < float(m.group(1)) < 7.5 / 20 * 4, procs.log('player')[-2000:]
+    assert np.all(np.diff(t_rx) >= 0) and t_rx[-1] > t_rx[0]
     z = np.load(audit)
     assert np.array_equal(z['stamp_ns'], s_st)
     assert np.array_equal(z['components'], ref.components)
