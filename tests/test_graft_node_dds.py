@@ -15,7 +15,11 @@
 
 The player and the sink run with a Fast DDS profile raising the writers' max_blocking_time: the
 player's publish fails on a consumer stall longer than the default 100 ms (reported to the lead),
-which the loaded 2-core CI machine can cause.  The graft nodes run without it.
+which the loaded 2-core CI machine can cause.  It also bounds the sink's readers to 250 unread
+samples, as the experiment's profile does: with Fast DDS's unbounded default, the backlog that
+piles up while the sink is stopped made it drain so slowly that the player timed out (seen once in
+a full run: the graft nodes' writes still blocked 100 s after SIGCONT).  The graft nodes run
+without the profile (their 100-ms blocked writes and retries are what is tested).
 """
 import json
 import os
@@ -47,6 +51,10 @@ PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
   <data_writer profile_name="test_writer" is_default_profile="true">
     <qos><reliability><max_blocking_time><sec>60</sec></max_blocking_time></reliability></qos>
   </data_writer>
+  <data_reader profile_name="test_bounded_reader" is_default_profile="true">
+    <topic><resourceLimitsQos><max_samples>250</max_samples><allocated_samples>250</allocated_samples>
+    </resourceLimitsQos></topic>
+  </data_reader>
 </profiles>
 """
 
