@@ -244,6 +244,42 @@ def qnormalize_nb(w, x, y, z):
 
 
 @njit(cache=True)
+def qcanonical_nb(w, x, y, z):
+    """Scalar ``quat_normalize(q, canonical=True)``: unit and w >= 0; returns a 4-tuple."""
+    w, x, y, z = qnormalize_nb(w, x, y, z)
+    if w < 0.0:
+        return -w, -x, -y, -z
+    return w, x, y, z
+
+
+@njit(cache=True)
+def dcm2q_nb(c00, c01, c02, c10, c11, c12, c20, c21, c22):
+    """Scalar :func:`dcm_to_quat` (Shepperd's method, same case choice) of the 9 elements of C
+    (row-major); unit, w >= 0; returns a 4-tuple."""
+    tr = c00 + c11 + c22
+    k, best = 0, tr
+    if c00 > best:
+        k, best = 1, c00
+    if c11 > best:
+        k, best = 2, c11
+    if c22 > best:
+        k = 3
+    if k == 0:
+        s = 2.0 * np.sqrt(1.0 + tr)
+        q = (0.25 * s, (c21 - c12) / s, (c02 - c20) / s, (c10 - c01) / s)
+    elif k == 1:
+        s = 2.0 * np.sqrt(1.0 + c00 - c11 - c22)
+        q = ((c21 - c12) / s, 0.25 * s, (c01 + c10) / s, (c02 + c20) / s)
+    elif k == 2:
+        s = 2.0 * np.sqrt(1.0 - c00 + c11 - c22)
+        q = ((c02 - c20) / s, (c01 + c10) / s, 0.25 * s, (c12 + c21) / s)
+    else:
+        s = 2.0 * np.sqrt(1.0 - c00 - c11 + c22)
+        q = ((c10 - c01) / s, (c02 + c20) / s, (c12 + c21) / s, 0.25 * s)
+    return qcanonical_nb(q[0], q[1], q[2], q[3])
+
+
+@njit(cache=True)
 def qrotate_nb(w, x, y, z, vx, vy, vz):
     """Scalar ``C(q) v``; returns a 3-tuple."""
     return ((w * w + x * x - y * y - z * z) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz,

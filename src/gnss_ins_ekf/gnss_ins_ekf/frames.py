@@ -181,35 +181,6 @@ def cov_flu_to_frd(p):
 
 # --- the Odometry fields of a whole solution in one compiled pass ---------------------------------
 @njit(cache=True)
-def _dcm_to_quat_nb(c00, c01, c02, c10, c11, c12, c20, c21, c22):
-    """Shepperd's method as :func:`attitude.dcm_to_quat` (same case choice), unit, w >= 0."""
-    tr = c00 + c11 + c22
-    k, best = 0, tr
-    if c00 > best:
-        k, best = 1, c00
-    if c11 > best:
-        k, best = 2, c11
-    if c22 > best:
-        k = 3
-    if k == 0:
-        s = 2.0 * np.sqrt(1.0 + tr)
-        q = (0.25 * s, (c21 - c12) / s, (c02 - c20) / s, (c10 - c01) / s)
-    elif k == 1:
-        s = 2.0 * np.sqrt(1.0 + c00 - c11 - c22)
-        q = ((c21 - c12) / s, 0.25 * s, (c01 + c10) / s, (c02 + c20) / s)
-    elif k == 2:
-        s = 2.0 * np.sqrt(1.0 - c00 + c11 - c22)
-        q = ((c02 - c20) / s, (c01 + c10) / s, 0.25 * s, (c12 + c21) / s)
-    else:
-        s = 2.0 * np.sqrt(1.0 - c00 - c11 + c22)
-        q = ((c10 - c01) / s, (c02 + c20) / s, (c12 + c21) / s, 0.25 * s)
-    w, x, y, z = att.qnormalize_nb(q[0], q[1], q[2], q[3])
-    if w < 0.0:
-        return -w, -x, -y, -z
-    return w, x, y, z
-
-
-@njit(cache=True)
 def _odometry_kernel(lat, lon, h, v_ned, q_nb, lat0, lon0, h0, pos, q_out, v_out):
     s0, c0, sl0, cl0 = np.sin(lat0), np.cos(lat0), np.sin(lon0), np.cos(lon0)
     _, rn0 = earth.radii_nb(lat0)
@@ -243,15 +214,13 @@ def _odometry_kernel(lat, lon, h, v_ned, q_nb, lat0, lon0, h0, pos, q_out, v_out
         m20 = a20 * b00 + a21 * b01 + a22 * b02
         m21 = a20 * b10 + a21 * b11 + a22 * b12
         m22 = a20 * b20 + a21 * b21 + a22 * b22
-        lw, lx, ly, lz = _dcm_to_quat_nb(m00, m01, m02, m10, m11, m12, m20, m21, m22)
+        lw, lx, ly, lz = att.dcm2q_nb(m00, m01, m02, m10, m11, m12, m20, m21, m22)
         qw, qx, qy, qz = q_nb[i, 0], q_nb[i, 1], q_nb[i, 2], q_nb[i, 3]
         mw, mx, my, mz = att.qmul_nb(lw, lx, ly, lz, qw, qx, qy, qz)
         # q_ros = Q_ENU_NED (x) q_map (x) Q_FRD_FLU, unit, w >= 0, message order x, y, z, w
         tw, tx, ty, tz = att.qmul_nb(0.0, _S, _S, 0.0, mw, mx, my, mz)
         rw, rx, ry, rz = att.qmul_nb(tw, tx, ty, tz, 0.0, 1.0, 0.0, 0.0)
-        rw, rx, ry, rz = att.qnormalize_nb(rw, rx, ry, rz)
-        if rw < 0.0:
-            rw, rx, ry, rz = -rw, -rx, -ry, -rz
+        rw, rx, ry, rz = att.qcanonical_nb(rw, rx, ry, rz)
         q_out[i, 0], q_out[i, 1], q_out[i, 2], q_out[i, 3] = rx, ry, rz, rw
         # body velocity: C(q_nb)^T v_ned, FRD -> FLU
         vx, vy, vz = att.qrotate_nb(qw, -qx, -qy, -qz, v_ned[i, 0], v_ned[i, 1], v_ned[i, 2])
@@ -280,9 +249,7 @@ def _odometry_local_kernel(q_xyzw, v_flu, c_rd, use_map, euler, v_out):
         # ros_to_q_nb: conj(Q_ENU_NED) (x) q (x) conj(Q_FRD_FLU), unit, w >= 0
         tw, tx, ty, tz = att.qmul_nb(0.0, -_S, -_S, 0.0, q_xyzw[i, 3], q_xyzw[i, 0], q_xyzw[i, 1], q_xyzw[i, 2])
         w, x, y, z = att.qmul_nb(tw, tx, ty, tz, 0.0, -1.0, 0.0, 0.0)
-        w, x, y, z = att.qnormalize_nb(w, x, y, z)
-        if w < 0.0:
-            w, x, y, z = -w, -x, -y, -z
+        w, x, y, z = att.qcanonical_nb(w, x, y, z)
         vn, ve, vd = att.qrotate_nb(w, x, y, z, v_flu[i, 0], -v_flu[i, 1], -v_flu[i, 2])
         c00 = w * w + x * x - y * y - z * z
         c10 = 2 * (x * y + w * z)

@@ -138,10 +138,9 @@ def test_odometry_kernel_equals_the_frame_functions():
     # the local-to-map rotation takes each of Shepperd's four branches somewhere in this set
     c = frames.dcm_local_to_map(lat, lon, datum)
     assert np.all(np.abs(np.einsum('...ii', c) - 3.0) < 0.1)      # near identity: branch 0 (w largest)
-    from gnss_ins_ekf.frames import _dcm_to_quat_nb
     for rv in ([np.pi * 0.99, 0, 0], [0, np.pi * 0.99, 0], [0, 0, np.pi * 0.99], [0.3, -0.2, 0.1]):
         r = Rotation.from_rotvec(rv).as_matrix()
-        assert np.allclose(_dcm_to_quat_nb(*r.ravel()), att.dcm_to_quat(r), rtol=0, atol=1e-15)
+        assert np.allclose(att.dcm2q_nb(*r.ravel()), att.dcm_to_quat(r), rtol=0, atol=1e-15)
     # element-wise: converting in batches of any size gives the same bits
     parts = [frames.odometry_pose_twist(lat[i:i + 37], lon[i:i + 37], h[i:i + 37], v[i:i + 37], q[i:i + 37],
                                         datum) for i in range(0, n, 37)]

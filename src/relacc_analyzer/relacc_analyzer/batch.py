@@ -34,7 +34,6 @@ import dataclasses
 import multiprocessing
 import os
 import struct
-import tempfile
 import time
 from pathlib import Path
 
@@ -335,13 +334,10 @@ def warm_up(data, chains, cfg, facts, out):
     try:
         keep, gyro, acc, _ = graft(small, chain.error_class, chain.grade_spec, chain.graft_seed,
                                    cfg['correlation_time'], cfg['graft'].get('nominal_rate', 0.0))
-        with tempfile.TemporaryDirectory() as tmp:
-            params, _ = X.ekf_params(chain, cfg, facts, Path(tmp) / chain.name)
-            o = ekf_options(params)
-            from gnss_ins_ekf.ekf_node import warm_up as ekf_warm_up
-            ekf_warm_up(o['imu_model'], o['config'])
-            run_ekf(o, small, params['init'], small.imu_ns[keep], gyro, acc, small.q_xyzw[keep],
-                    small.q_cov0[keep])
+        # the same parameters as run_chain (ekf_params only names the summary file; nothing is written)
+        params, _ = X.ekf_params(chain, cfg, facts, Path(out) / 'logs' / chain.name)
+        run_ekf(ekf_options(params), small, params['init'], small.imu_ns[keep], gyro, acc, small.q_xyzw[keep],
+                small.q_cov0[keep])
         from . import nav_errors, runs  # noqa: F401  (imported by every chain)
     except Exception:   # a warm-up never decides anything: the real chain reports the problem
         return False
