@@ -73,7 +73,8 @@ def main():
                          f'real-time factor {dur / ch["duration_s"]:.1f}x; lossless: IMU '
                          f'{k["player"]["/imu/reference"]} sent, {k["analyzer"]["forward"]["received"]} forward + '
                          f'{k["analyzer"]["smoothed"]["received"]} smoothed recorded; EKF input+forward '
-                         f'{k["ekf"]["timing_s"]["input_forward"]:.1f} s'))
+                         f'{k["ekf"]["timing_s"]["input_forward"]:.1f} s; node CPU '
+                         + ', '.join(f'{n} {c:.1f} s' for n, c in (ch.get('node_cpu_s') or {}).items())))
             print(rows[-1], flush=True)
         for mode in ('batch', 'ros'):
             if mode not in what:

@@ -1160,6 +1160,7 @@ class _NodeRun:
         self.odom_tmpl = self.fix_tmpl = None
         self.child = o['child_frame_id']
         self.ref_sub = None
+        self.intake = None
         self.published = 0
         self.n_taken = 0          # IMU messages taken from DDS
         self.t_start = None
@@ -1301,9 +1302,10 @@ class _NodeRun:
         log.info(f'filter kernels loaded in {time.monotonic() - tw:.2f} s')
         imu_qos = rosio.data_qos(o['imu_qos'] == 'sensor_data')
         self.tracker = rosio.EosTracker(node, on_complete=self.on_complete)
-        imu_sub = node.create_subscription(self.Imu, TOPIC_IMU, self.on_imu, imu_qos, raw=True)
+        self.intake = rosio.RawIntake(node)        # the IMU stream, taken in batches
+        imu_name = self.intake.add(self.Imu, TOPIC_IMU, imu_qos, self.on_imu)
         gnss_sub = node.create_subscription(self.NavSatFix, TOPIC_GNSS, self.on_gnss, rosio.DATA_QOS)
-        self.imu_topic = self.tracker.track(imu_sub)
+        self.imu_topic = self.tracker.track(self.intake.subscription(imu_name))
         self.gnss_topic = self.tracker.track(gnss_sub)
         self.ref_topic = node.resolve_topic_name(TOPIC_REF)
         if o['init'] in ('auto', 'reference'):
@@ -1334,16 +1336,13 @@ class _NodeRun:
         next_log = t0 + period if period else math.inf
         last_n, last_t = 0, t0
         batch = o['publish_batch']
+        intake = self.intake
         while True:
-            ex.spin_once(timeout_sec=0.0 if st.has_work() else 0.02)
+            ex.spin_once(timeout_sec=0.0)       # GNSS, reference, datum, end of stream
             # take what is already delivered (up to a batch) before running the filter on it: one
             # kernel call and one conversion per batch instead of per message (never waits)
-            k0 = self.n_taken
-            while self.n_taken - k0 < batch:
-                k = self.n_taken
-                ex.spin_once(timeout_sec=0.0)
-                if self.n_taken == k:
-                    break
+            if not intake.take(batch) and not st.has_work():
+                intake.wait(0.02)
             self._pump()
             if st.fatal:
                 break
@@ -1371,7 +1370,10 @@ class _NodeRun:
                          f'{(n - last_n) / (now - last_t):.0f} samples/s'
                          + (f'; waiting for {wait}' if wait else ''))
                 last_n, last_t, next_log = n, now, now + period
-        return self._end(ex, outs, datum_sub)
+        try:
+            return self._end(ex, outs, datum_sub)
+        finally:
+            intake.destroy()
 
     def _end(self, ex, outs, datum_sub):
         rosio, log, o, st = self.rosio, self.log, self.o, self.stream

@@ -35,7 +35,7 @@ from rclpy.qos import (
 
 __all__ = [
     'DATA_QOS', 'LATCHED_QOS', 'SENSOR_QOS', 'CLOCK_QOS', 'EOS_SUFFIX', 'DATUM_TOPIC',
-    'NodeError', 'eos_topic', 'data_qos', 'message_class', 'StreamPublisher', 'EosTracker',
+    'NodeError', 'RawIntake', 'eos_topic', 'data_qos', 'message_class', 'StreamPublisher', 'EosTracker',
     'wait_for_subscribers', 'wait_acked', 'Counts', 'run_node', 'ros_args_split', 'make_executor', 'spin_until',
     'ns_to_stamp', 'stamp_to_ns', 'make_datum_msg', 'datum_from_msg', 'declare_parameters',
 ]
@@ -238,6 +238,77 @@ def wait_for_subscribers(node, publishers: Iterable[StreamPublisher], timeout_s:
 
 # ---------------------------------------------------------------------------------------------
 # consumer side
+
+
+class RawIntake:
+    """Lossless intake of high-rate data topics, taken straight from the rmw layer in batches.
+
+    An executor hands over one message per ``spin_once`` (the EventsExecutor: about 5 us of CPU
+    per message more than a direct take, measured with 200 000 sensor_msgs/Imu between two
+    processes: 13.4 vs 8.1 us); a replay chain takes 2.9 million messages per hour of 200 Hz data.
+    The subscriptions live on a helper node ``<node>_intake`` that no executor spins (so nothing
+    else takes their messages), in the same context (same DDS participant, same domain).  Topic
+    names are resolved by the *owning* node (its remappings and namespace apply once); the helper
+    node ignores the command-line arguments.  QoS, delivery and order are those of a normal
+    subscription: only the way messages leave the reader changes.
+
+    ``add(msg_type, topic, qos, callback)`` returns the resolved topic name; ``take(limit)`` calls
+    ``callback(raw_bytes)`` for up to ``limit`` messages per topic and returns how many it took;
+    ``wait(timeout_s)`` blocks until a message is available (or the timeout).  Other topics (end of
+    stream, latched, low-rate) stay on the owning node and its executor.
+    """
+
+    def __init__(self, node):
+        from rclpy.node import Node
+        self.owner = node
+        self.node = Node(f'{node.get_name()}_intake', namespace=node.get_namespace(), context=node.context,
+                         cli_args=None, use_global_arguments=False, enable_rosout=False,
+                         start_parameter_services=False)
+        self._subs: list = []
+        self._waitset = None
+
+    def add(self, msg_type, topic: str, qos: QoSProfile, callback: Callable[[bytes], None]) -> str:
+        name = self.owner.resolve_topic_name(topic)
+        sub = self.node.create_subscription(msg_type, name, callback, qos, raw=True)
+        self._subs.append((sub, sub.handle, msg_type, callback))
+        self._waitset = None
+        return sub.topic_name
+
+    def subscription(self, topic: str):
+        """The rclpy Subscription of a resolved topic name (for EosTracker.track, counts)."""
+        for sub, *_ in self._subs:
+            if sub.topic_name == topic:
+                return sub
+        raise KeyError(topic)
+
+    def take(self, limit: int = 256) -> int:
+        n = 0
+        for _sub, h, msg_type, callback in self._subs:
+            with h:
+                for _ in range(limit):
+                    got = h.take_message(msg_type, True)
+                    if got is None:
+                        break
+                    callback(got[0])
+                    n += 1
+        return n
+
+    def wait(self, timeout_s: float) -> None:
+        if not self._subs:
+            time.sleep(timeout_s)
+            return
+        if self._waitset is None:
+            self._waitset = _rclpy_impl.WaitSet(len(self._subs), 0, 0, 0, 0, 0, self.node.context.handle)
+        ws = self._waitset
+        ws.clear_entities()
+        for _sub, h, _t, _cb in self._subs:
+            ws.add_subscription(h)
+        ws.wait(max(int(timeout_s * 1e9), 0))
+
+    def destroy(self) -> None:
+        self._subs.clear()
+        self._waitset = None
+        self.node.destroy_node()
 
 
 class EosTracker:

@@ -539,6 +539,7 @@ def _run(args) -> int:
     p: dict = {}
     done = {'input': False}
     state = {'logged': 0, 'in_name': None}
+    intake = None
     try:
         raw_p = _declare(node, rosio)
         try:
@@ -578,25 +579,23 @@ def _run(args) -> int:
         def on_imu(raw):
             (inbox if state['ready'] else pending).append(raw)
 
-        def drain(ex):
+        def drain() -> int:
             """Take what DDS has already delivered (up to BATCH messages, never waiting) and graft
             it as one batch (one vectorised grafter call instead of one per message)."""
-            while len(inbox) < BATCH:
-                k = len(inbox)
-                ex.spin_once(timeout_sec=0.0)
-                if len(inbox) == k:
-                    break
+            n = intake.take(BATCH)
             if inbox:
                 batch = inbox[:]
                 inbox.clear()
                 core.process_many(batch, each=handled)
+            return n
 
         warm_up(p['grade_obj'])      # compile/load the kernel now, not on the first message
 
         # Subscribe at once (a replaying player waits for this subscription) and keep taking input
         # while the output waits for its subscribers: buffered in order, processed once matched.
-        sub = node.create_subscription(Imu, p['input_topic'], on_imu, in_qos, raw=True)
-        state['in_name'] = in_name = tracker.track(sub)
+        intake = rosio.RawIntake(node)
+        in_name = intake.add(Imu, p['input_topic'], in_qos, on_imu)
+        state['in_name'] = tracker.track(intake.subscription(in_name))
         log.info(f'{in_name} -> {out.topic}: class {g.error_class}, '
                  + (g.grade.summary() if p['explicit_grade'] else 'no grade (nothing injected)')
                  + f', seed {g.seed}, input QoS {p["input_qos"]}, output QoS {p["output_qos"]}, '
@@ -608,7 +607,7 @@ def _run(args) -> int:
         ex = rosio.make_executor()
         ex.add_node(node)
         if not state['ready']:
-            _wait_output(ex, out, p, log, pending)
+            _wait_output(ex, intake, out, p, log, pending)
             state['ready'] = True
             while pending:
                 handle(pending.popleft())
@@ -618,8 +617,9 @@ def _run(args) -> int:
         forwarded = False
         try:
             while True:
-                ex.spin_once(timeout_sec=0.2)
-                drain(ex)
+                ex.spin_once(timeout_sec=0.0)          # end of stream (the data come through intake)
+                if not drain():
+                    intake.wait(0.05)
                 now = time.monotonic()
                 if now >= next_log:
                     n = core.counts['received']
@@ -664,6 +664,8 @@ def _run(args) -> int:
                 print(f'graft_node: error: {text}', file=sys.stderr, flush=True)
         if core is not None and core.counts['received'] and not (p.get('exit_on_eos') and done.get('input')):
             say(f'summary: {core.counts_line(state.get("in_name") or p.get("input_topic"))}')
+        if intake is not None:
+            intake.destroy()
         node.destroy_node()
 
 
@@ -678,7 +680,7 @@ def _qos(choice, depth):
     return q
 
 
-def _wait_output(ex, out, p, log, pending) -> None:
+def _wait_output(ex, intake, out, p, log, pending) -> None:
     """Spin (input is buffered) until the output has ``min_subs`` subscriptions."""
     from gnss_ins_ekf import rosio
     need = p['min_subs']
@@ -692,7 +694,9 @@ def _wait_output(ex, out, p, log, pending) -> None:
         if now >= next_log:
             log.info(f'waiting for subscribers: {what}')
             next_log = now + 5.0
-        ex.spin_once(timeout_sec=0.05)
+        ex.spin_once(timeout_sec=0.0)
+        if not intake.take(BATCH):
+            intake.wait(0.05)
     log.info(f'{out.topic}: {out.subscription_count()} subscriber(s) after {time.monotonic() - t0:.2f} s; '
              f'{len(pending)} buffered input messages to process first')
 

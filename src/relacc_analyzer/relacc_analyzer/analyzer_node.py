@@ -78,6 +78,7 @@ ERROR_FRAME = 'ref_ned'
 ADEV_FILE = 'adev.json'
 ADEV_FORMAT = 'relacc-adev'
 LOG_REJECTIONS = 10
+INTAKE_BATCH = 256           # messages taken per topic and loop iteration
 COMPUTE_BATCH = 512          # error samples computed per run and loop iteration (bounded pause)
 REASONS = ('malformed_message', 'wrong_frame_id', 'nonfinite_value', 'invalid_quaternion',
            'duplicate_stamp')
@@ -838,23 +839,25 @@ def _run(args) -> int:
                     tracker.received(ref_name)
 
             subs = []
+            intake = rosio.RawIntake(node)            # the solution streams, taken in batches
             if cfg['datum_deg'] is None:
                 subs.append(node.create_subscription(NavSatFix, rosio.DATUM_TOPIC,
                                                      lambda raw: core.on_datum(raw),
                                                      rosio.LATCHED_QOS, raw=True))
             for k, (topic, _mode) in enumerate(cfg['solutions']):
-                subs.append(node.create_subscription(Odometry, topic, lambda raw, k=k: on_sol(k, raw),
-                                                     rosio.DATA_QOS, raw=True))
-                tracker.track(subs[-1])
+                tracker.track(intake.subscription(intake.add(Odometry, topic, rosio.DATA_QOS,
+                                                             lambda raw, k=k: on_sol(k, raw))))
             if cfg['reference']:
-                subs.append(node.create_subscription(Odometry, cfg['reference_topic'], on_ref,
-                                                     rosio.DATA_QOS, raw=True))
-                tracker.track(subs[-1])
+                tracker.track(intake.subscription(intake.add(Odometry, cfg['reference_topic'],
+                                                             rosio.DATA_QOS, on_ref)))
             for r in core.runs:
                 log.info(f'{r.t.topic} ({r.mode}) -> {r.run_dir} (recording {r.mcap_path.name})')
             log.info(f'reference: {ref_name}' if ref_name else
                      'reference none: recording the solutions only (no errors, no ADEV)')
-            complete = _spin(node, rosio, core, tracker, stop, cfg, log)
+            try:
+                complete = _spin(node, rosio, core, tracker, stop, cfg, log, intake)
+            finally:
+                intake.destroy()
             summaries = core.finish(complete)
             for s in summaries:
                 c = s['counts']
@@ -882,7 +885,7 @@ def _run(args) -> int:
         node.destroy_node()
 
 
-def _spin(node, rosio, core: AnalyzerCore, tracker, stop, cfg, log) -> bool:
+def _spin(node, rosio, core: AnalyzerCore, tracker, stop, cfg, log, intake) -> bool:
     """Spin until every input is complete (True) or a stop signal arrived (False)."""
     ex = rosio.make_executor()
     ex.add_node(node)
@@ -893,7 +896,9 @@ def _spin(node, rosio, core: AnalyzerCore, tracker, stop, cfg, log) -> bool:
     next_log = t0 + period if period else math.inf
     try:
         while stop.signum is None:
-            ex.spin_once(timeout_sec=0.05)
+            ex.spin_once(timeout_sec=0.0)             # datum, end of stream
+            if not intake.take(INTAKE_BATCH):
+                intake.wait(0.05)
             now = time.monotonic()
             if now >= next_compute or core.pending() >= COMPUTE_BATCH:
                 core.compute_pending(COMPUTE_BATCH)

@@ -491,6 +491,7 @@ class NodeProc:
         self.t_start = None
         self.t_end = None
         self.rc = None
+        self.cpu_s = None          # user + system CPU of the node process (and what it waited for)
 
     def start(self):
         self._log = open(self.log_path, 'wb')
@@ -500,7 +501,16 @@ class NodeProc:
 
     def poll(self):
         if self.rc is None and self.proc is not None:
-            rc = self.proc.poll()
+            try:    # wait4, not Popen.poll: the same reaping, plus the process's CPU time
+                pid, status, ru = os.wait4(self.proc.pid, os.WNOHANG)
+            except ChildProcessError:
+                pid, status, ru = 0, 0, None
+                rc = self.proc.poll()
+            else:
+                rc = os.waitstatus_to_exitcode(status) if pid else None
+                if pid:
+                    self.proc.returncode = rc
+                    self.cpu_s = round(ru.ru_utime + ru.ru_stime, 3)
             if rc is not None:
                 self.rc = rc
                 self.t_end = time.monotonic()
@@ -829,7 +839,8 @@ def run_ros(chains, cfg, facts, out, jobs, progress=True):
                 dur = cr.duration()
                 durations.append(dur)
                 records.append(chain_record(cr.chain, cr.domain, cr.started_utc, dur, counts, 'ok',
-                                            {n: p.t_end - p.t_start for n, p in cr.procs.items()}))
+                                            {n: p.t_end - p.t_start for n, p in cr.procs.items()},
+                                            {n: p.cpu_s for n, p in cr.procs.items()}))
                 left = len(todo) + len(active)
                 eta = (sum(durations) / len(durations)) * left / max(jobs, 1)
                 say(f'run {cr.chain.index + 1}/{total} {cr.chain.name} done in {dur:.1f} s '
@@ -855,12 +866,13 @@ def run_ros(chains, cfg, facts, out, jobs, progress=True):
     return sorted(records, key=lambda r: order[r['name']])
 
 
-def chain_record(chain, domain, started, duration, counts, status, node_info):
+def chain_record(chain, domain, started, duration, counts, status, node_info, node_cpu=None):
     return {'name': chain.name, 'error_class': chain.error_class, 'grade': chain.grade,
             'grade_spec': chain.grade_spec, 'filter_grade': chain.filter_grade,
             'filter_spec': chain.filter_spec, 'seed': chain.seed, 'graft_seed': chain.graft_seed,
             'ros_domain_id': domain, 'started_utc': started, 'duration_s': round(duration, 3),
-            'status': status, 'nodes': node_info, 'counts': counts}
+            'status': status, 'nodes': node_info, 'counts': counts,
+            **({'node_cpu_s': node_cpu} if node_cpu else {})}
 
 
 def versions():
