@@ -4,7 +4,7 @@
     scripts/ws-env python bench/bench_transport_floor.py [--samples 720000] [--no-profile]
 
 Four processes with the chain's topology and QoS (RELIABLE, KEEP_ALL, the experiment's Fast DDS
-profile, rosio.StreamPublisher, rosio.make_executor, raw subscriptions), doing **no work** but taking
+profile, rosio.StreamPublisher, rosio.RawIntake as the nodes take their data streams), doing **no work** but taking
 and publishing serialized messages:
 
     source --Imu--> relay_graft --Imu--> relay_ekf --Odometry (forward, per sample)--> sink
@@ -77,14 +77,12 @@ def role(name, n):
         smooth = None if graft else rosio.StreamPublisher(node, Odometry, SMOOTH_TOPIC)
         odom = _odom_bytes()
         inbox = []
-        node.create_subscription(Imu, IMU_TOPIC if graft else GRAFT_TOPIC, inbox.append, rosio.DATA_QOS, raw=True)
+        intake = rosio.RawIntake(node)              # the nodes' batch intake
+        intake.add(Imu, IMU_TOPIC if graft else GRAFT_TOPIC, rosio.DATA_QOS, inbox.append)
         while got['imu'] < n:
-            ex.spin_once(timeout_sec=0.2)
-            while len(inbox) < 256:                 # the nodes' batch draining
-                k = len(inbox)
-                ex.spin_once(timeout_sec=0.0)
-                if len(inbox) == k:
-                    break
+            ex.spin_once(timeout_sec=0.0)
+            if not intake.take(256):
+                intake.wait(0.05)
             if got['imu'] == 0 and inbox:
                 t0, c0 = time.perf_counter(), time.process_time()
             for raw in inbox:
@@ -103,13 +101,16 @@ def role(name, n):
 
         def sm(_raw):
             got['smooth'] += 1
-        node.create_subscription(Odometry, FWD_TOPIC, fwd, rosio.DATA_QOS, raw=True)
-        node.create_subscription(Odometry, SMOOTH_TOPIC, sm, rosio.DATA_QOS, raw=True)
+        intake = rosio.RawIntake(node)
+        intake.add(Odometry, FWD_TOPIC, rosio.DATA_QOS, fwd)
+        intake.add(Odometry, SMOOTH_TOPIC, rosio.DATA_QOS, sm)
         while got['fwd'] == 0:
-            ex.spin_once(timeout_sec=0.2)
+            if not intake.take(256):
+                intake.wait(0.2)
         t0, c0 = time.perf_counter(), time.process_time()
         while got['fwd'] < n or got['smooth'] < n:
-            ex.spin_once(timeout_sec=0.2)
+            if not intake.take(256):
+                intake.wait(0.2)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     print(f'DONE {name} wall {wall:.2f} s cpu {cpu:.2f} s ({1e6 * cpu / n:.1f} us/sample) {got}', flush=True)
     node.destroy_node()
