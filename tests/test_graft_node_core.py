@@ -176,6 +176,55 @@ def test_batches_equal_one_at_a_time(error_class, audit):
             assert np.array_equal(a[key], b[key]), key
 
 
+def _reencode(raw, ts, little_endian=True, frame_id=None, wcov=None, fcov=None):
+    m = ts.deserialize_cdr(raw, IMU)
+    if frame_id is not None:
+        m.header.frame_id = frame_id
+    if wcov is not None:
+        m.angular_velocity_covariance = np.array(wcov, dtype=np.float64)
+    if fcov is not None:
+        m.linear_acceleration_covariance = np.array(fcov, dtype=np.float64)
+    return bytes(ts.serialize_cdr(m, IMU, little_endian=little_endian))
+
+
+@pytest.mark.parametrize('error_class', ['gwn', 'asf', 'all'])
+def test_vectorised_batches_with_mixed_layouts_equal_one_at_a_time(error_class):
+    """The batch fast path (one array operation over messages of one layout) gives the bytes of
+    process() for big-endian CDR, covariances marked not provided (-1) on some messages only,
+    non-zero covariances, and a frame_id that changes length mid-batch (the batch then falls back
+    to the per-message path)."""
+    ts = jazzy_typestore()
+    raws, _st, _g, _a = imu_raws(1500, 200.0, seed=8, jitter_ns=200_000, covariance=(1e-6, 1e-4))
+    raws = list(raws)
+    not_provided = [-1.0] + [0.0] * 8
+    for i in range(300, 700):             # big-endian stretch, some with gyro covariance not provided
+        raws[i] = _reencode(raws[i], ts, little_endian=False, wcov=not_provided if i % 3 == 0 else None)
+    for i in range(800, 900, 7):          # little-endian, accel covariance not provided
+        raws[i] = _reencode(raws[i], ts, fcov=not_provided)
+    for i in range(1000, 1010):           # a longer frame_id inside a batch
+        raws[i] = _reencode(raws[i], ts, frame_id='imu_link_long_name')
+    bad = bytearray(raws[1210])            # malformed inside a batch of one layout: nanosec 1e9
+    sec, nsec = struct.unpack_from('<iI', bad, 4)  # (the same instant, so the stamps stay in order)
+    struct.pack_into('<iI', bad, 4, sec - 1, nsec + 1_000_000_000)
+    raws[1210] = bytes(bad)
+    bad = bytearray(raws[1420])            # ... and a frame_id without its terminating NUL
+    bad[15 + struct.unpack_from('<I', bad, 12)[0]] = 65
+    raws[1420] = bytes(bad)
+    one = gn.GraftCore(Grafter(MEMS, error_class, 23))
+    ref = [one.process(r) for r in raws]
+    many = gn.GraftCore(Grafter(MEMS, error_class, 23))
+    out = []
+    for k in range(0, len(raws), 200):
+        out += many.process_many(raws[k:k + 200])
+    assert out == ref
+    assert many.counts == one.counts and many.counts[gn.MALFORMED] == 2
+    big = gn.decode_imu(ref[303])          # the injection really happened on the big-endian path
+    assert big['angular_velocity_covariance'][0] == -1.0
+    src = gn.decode_imu(raws[304])
+    assert gn.decode_imu(ref[304])['linear_acceleration_covariance'][0] > src['linear_acceleration_covariance'][0] \
+        or error_class == 'gwn'
+
+
 def test_dt_never_nonpositive_and_is_the_actual_stamp_difference():
     raws, st, _g, _a = imu_raws(400, 100.0, seed=3, jitter_ns=2_000_000, **{'dup_at': (10,), 'back_at': (20, 21)})
     core = gn.GraftCore(Grafter(MEMS, 'gwn', 4), audit=True)

@@ -164,6 +164,39 @@ def imu_layout(raw) -> tuple[str, int, int]:
     return e, sec * 1_000_000_000 + nsec, base
 
 
+def _uniform_layout(raws):
+    """``(rows (n, size) uint8, endian, base, stamps_ns)`` when every message of a batch is a
+    well-formed sensor_msgs/Imu with the layout of the first (same size, encapsulation and
+    frame_id length: one stream), checked as ``imu_layout`` checks each; else None."""
+    size = len(raws[0])
+    if any(len(r) != size for r in raws):
+        return None
+    try:
+        e, _ns, base = imu_layout(raws[0])
+    except MalformedImu:
+        return None
+    arr = np.frombuffer(b''.join(raws), np.uint8).reshape(len(raws), size)
+    slen = struct.unpack_from(e + 'I', raws[0], 12)[0]
+    if not ((arr[:, :4] == arr[0, :4]).all() and (arr[:, 12:16] == arr[0, 12:16]).all()
+            and (arr[:, 15 + slen] == 0).all()):
+        return None
+    sec = arr[:, 4:8].copy().view(e + 'i4')[:, 0].astype(np.int64)
+    nsec = arr[:, 8:12].copy().view(e + 'u4')[:, 0].astype(np.int64)
+    if (nsec >= 1_000_000_000).any():
+        return None
+    return arr, e, base, sec * 1_000_000_000 + nsec
+
+
+def _field(rows, e, off, k):
+    """``k`` float64 at byte ``off`` of every row, as a native (n, k) array."""
+    return rows[:, off:off + 8 * k].copy().view(e + 'f8').astype(np.float64)
+
+
+def _put(rows, e, off, values):
+    n, k = values.shape
+    rows[:, off:off + 8 * k] = np.ascontiguousarray(values, dtype=e + 'f8').view(np.uint8).reshape(n, 8 * k)
+
+
 def decode_imu(raw) -> dict:
     """The fields of a serialized sensor_msgs/Imu as numbers (for tests, tools and the audit)."""
     e, stamp_ns, base = imu_layout(raw)
@@ -439,17 +472,13 @@ class GraftCore:
 
         if n < 2 or self._t_ref is None or not gr._has_prev:
             return one_by_one()
-        try:
-            lay = [imu_layout(r) for r in raws]
-        except MalformedImu:
+        lay = _uniform_layout(raws)
+        if lay is None:         # mixed layouts or a malformed message: the exact per-message path
             return one_by_one()
-        stamps = np.fromiter((x[1] for x in lay), dtype=np.int64, count=n)
+        arr, e, base, stamps = lay
         t = (stamps - self.origin_ns) / 1e9
-        w = np.empty((n, 3))
-        f = np.empty((n, 3))
-        for j, (r, (e, _ns, base)) in enumerate(zip(raws, lay)):
-            w[j] = struct.unpack_from(e + '3d', r, base + O_W)
-            f[j] = struct.unpack_from(e + '3d', r, base + O_F)
+        w = _field(arr, e, base + O_W, 3)
+        f = _field(arr, e, base + O_F, 3)
         if not (t[0] > gr._t_prev and np.all(np.diff(t) > 0)
                 and np.isfinite(w).all() and np.isfinite(f).all()):
             return one_by_one()
@@ -457,12 +486,27 @@ class GraftCore:
         if not res.keep.all():
             raise RuntimeError('internal: the grafter dropped a sample of a batch it had to accept')
         dts = res.dt
-        w2, f2 = res.omega.tolist(), res.f.tolist()
-        wl, fl = w.tolist(), f.tolist()
-        out = []
-        for j, (r, (e, _ns, base)) in enumerate(zip(raws, lay)):
-            out.append(self._grafted_bytes(r, e, base, wl[j], fl[j], w2[j], f2[j], float(dts[j])))
-            if self.audit:
+        out_arr = arr.copy()
+        _put(out_arr, e, base + O_W, res.omega)
+        _put(out_arr, e, base + O_F, res.f)
+        for terms, x, off in ((self._gyro_terms, w, O_WCOV), (self._accel_terms, f, O_FCOV)):
+            if terms is None:
+                continue
+            cov = _field(arr, e, base + off, 9)
+            keep = cov[:, 0] != -1.0          # "not provided": kept
+            if not keep.any():
+                continue
+            b2, s2, n2 = terms
+            for j, k in enumerate((0, 4, 8)):    # the scalar path's b^2 + s^2 x x + density^2 / dt
+                xj = x[:, j]
+                cov[:, k] += b2[j] + s2[j] * xj * xj + n2[j] / dts
+            cov[~keep] = _field(arr, e, base + off, 9)[~keep]
+            _put(out_arr, e, base + off, cov)
+        size = arr.shape[1]
+        data = out_arr.tobytes()
+        out = [data[i:i + size] for i in range(0, n * size, size)]
+        if self.audit:
+            for j in range(n):
                 self._acc.add(int(stamps[j]), float(dts[j]), res.components[j])
         self._t_ref = float(t[-1])
         c = self.counts
