@@ -6,6 +6,7 @@ import math
 import re
 import pathlib
 import shutil
+import struct
 import sys
 
 import numpy as np
@@ -265,6 +266,73 @@ def test_core_order_independent_and_equal_to_batch(bag, tmp_path):
             got = np.array([rows[s][0] + rows[s][1] + rows[s][2] for s in err.stamp_ns.tolist()])
             np.testing.assert_allclose(got, err.values, rtol=0, atol=1e-12)
             assert len(rec['mcap']['/datum'][3]) == 1
+
+
+def test_batches_equal_one_at_a_time(bag, ts, tmp_path):
+    """on_solutions (the node's path: each take as one batch per topic) writes the same arrays,
+    counts, ADEV and MCAP messages as on_solution message by message, with rejected samples
+    (NaN, duplicate stamp), a wrong frame id and big-endian messages inside batches (those batches
+    fall back to the per-message path, the others go through as one array operation)."""
+    datum_raw = ab.bag_topic_raw(bag.path, '/datum')[0]
+    msgs = scrambled(bag, 4)
+    rng = np.random.default_rng(2)
+    sol0 = [k for k, (t, _r) in enumerate(msgs) if t == SOL[0]]
+    for k in sol0[100:110]:                    # big-endian copies of valid messages
+        m = ts.deserialize_cdr(msgs[k][1], ODOMETRY)
+        msgs[k] = (SOL[0], bytes(ts.serialize_cdr(m, ODOMETRY, little_endian=False)))
+    for k in sol0[1200:1250]:                  # a stretch with a wrong frame id of the right length
+        m = ts.deserialize_cdr(msgs[k][1], ODOMETRY)
+        m.header.frame_id = 'mop'
+        msgs[k] = (SOL[0], bytes(ts.serialize_cdr(m, ODOMETRY)))
+    bad = bytearray(msgs[sol0[1500]][1])       # malformed: nanosec 1e9 (the same instant)
+    sec, nsec = struct.unpack_from('<iI', bad, 4)
+    struct.pack_into('<iI', bad, 4, sec - 1, nsec + 1_000_000_000)
+    msgs[sol0[1500]] = (SOL[0], bytes(bad))
+    outs = []
+    for batched in (False, True):
+        out = tmp_path / f'b{int(batched)}'
+        core = an.AnalyzerCore(cfg_for(out))
+        core.open()
+        core.on_datum(datum_raw)
+        box = {0: [], 1: []}
+
+        def flush():
+            for i, b in box.items():
+                core.on_solutions(i, b)
+                b.clear()
+        for k, (t, raw) in enumerate(msgs):
+            if t == '/reference/odometry':
+                core.on_reference(raw)
+            elif batched:
+                if k in (sol0[1200], sol0[1250]):     # one batch of only the wrong frame id
+                    flush()
+                box[SOL.index(t)].append(raw)
+                if rng.random() < 0.01 and not sol0[1200] <= k < sol0[1250]:
+                    flush()
+            else:
+                core.on_solution(SOL.index(t), raw)
+            if k % 997 == 0:
+                if batched and not sol0[1200] <= k < sol0[1250]:
+                    flush()
+                core.compute_pending(100)
+        flush()
+        assert [s['written'] for s in core.finish(True)] == [True, True]
+        outs.append({m: out / runs.run_name('tactical', 'gbias', m) for m in ab.SOLUTION_TOPICS})
+    for mode in ab.SOLUTION_TOPICS:
+        a, b = outs[0][mode], outs[1][mode]
+        assert (a / 'adev.json').read_text() == (b / 'adev.json').read_text()
+        za, zb = np.load(a / 'solution.npz'), np.load(b / 'solution.npz')
+        for f in runs.FIELDS:
+            np.testing.assert_array_equal(za[f], zb[f])
+        ja, jb = (json.loads((d / 'run.json').read_text()) for d in (a, b))
+        assert ja['counts'] == jb['counts'] and ja['coverage'] == jb['coverage']
+        ra, rb = (dds.read_mcap_both(d / f'{d.name}.mcap') for d in (a, b))
+        assert ra['stats'] == rb['stats']
+        for t in ra['mcap']:
+            assert ra['mcap'][t][3] == rb['mcap'][t][3], t
+    c = json.loads((outs[1]['forward'] / 'run.json').read_text())['counts']['solution']
+    assert c['rejected_by_reason'] == {'nonfinite_value': 2, 'duplicate_stamp': 1, 'wrong_frame_id': 50,
+                                       'malformed_message': 1}
 
 
 def test_core_reference_none_and_interrupted(bag, tmp_path):

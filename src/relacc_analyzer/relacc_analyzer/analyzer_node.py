@@ -179,10 +179,9 @@ def _string(raw, pos, n, unpack_u32, what):
     return bytes(raw[pos + 4:pos + 3 + slen]).decode('utf-8', 'replace'), pos + 4 + slen
 
 
-def decode_odometry(raw):
-    """``(stamp_ns, frame_id, child_frame_id, values)`` of a serialized nav_msgs/Odometry;
-    ``values`` = position (3), orientation x, y, z, w (4), twist.linear (3).  Raises
-    :class:`MalformedOdometry`."""
+def _odometry_layout(raw):
+    """``(endian, stamp_ns, frame_id, child_frame_id, base)`` of a serialized nav_msgs/Odometry;
+    ``base`` is the offset of pose.pose.position.  Raises :class:`MalformedOdometry`."""
     n = len(raw)
     if n < 20:
         raise MalformedOdometry(f'{n} bytes, too short for a nav_msgs/Odometry')
@@ -190,7 +189,7 @@ def decode_odometry(raw):
         raise MalformedOdometry(f'unsupported CDR encapsulation 0x{raw[0]:02x}{raw[1]:02x} '
                                 '(expected plain CDR, 0x0000 or 0x0001)')
     e = _ENCAPSULATION[raw[1]]
-    u_stamp, u_u32, u_7d, u_3d = _UNPACK[e]
+    u_stamp, u_u32, _u_7d, _u_3d = _UNPACK[e]
     sec, nsec, _ = u_stamp(raw, 4)
     if nsec >= 1_000_000_000:
         raise MalformedOdometry(f'header.stamp.nanosec {nsec} >= 1e9')
@@ -201,8 +200,41 @@ def decode_odometry(raw):
     if base + O_END > n:
         raise MalformedOdometry(f'{n} bytes, expected {base + O_END} for a nav_msgs/Odometry with '
                                 f'these frame ids')
-    return (sec * 1_000_000_000 + nsec, frame_id, child,
-            u_7d(raw, base + O_POS) + u_3d(raw, base + O_LIN))
+    return e, sec * 1_000_000_000 + nsec, frame_id, child, base
+
+
+def decode_odometry(raw):
+    """``(stamp_ns, frame_id, child_frame_id, values)`` of a serialized nav_msgs/Odometry;
+    ``values`` = position (3), orientation x, y, z, w (4), twist.linear (3).  Raises
+    :class:`MalformedOdometry`."""
+    e, stamp, frame_id, child, base = _odometry_layout(raw)
+    _u_stamp, _u_u32, u_7d, u_3d = _UNPACK[e]
+    return stamp, frame_id, child, u_7d(raw, base + O_POS) + u_3d(raw, base + O_LIN)
+
+
+def decode_odometry_batch(raws):
+    """``(stamps_ns (n,), frame_id, child_frame_id, values (n, 10))`` of serialized
+    nav_msgs/Odometry messages that all have the layout and frame ids of the first (one stream),
+    decoded as one array operation; None when they do not or one is malformed (then decode each
+    with :func:`decode_odometry`, which names the problem)."""
+    size = len(raws[0])
+    if any(len(r) != size for r in raws):
+        return None
+    try:
+        e, _st, frame_id, child, base = _odometry_layout(raws[0])
+    except MalformedOdometry:
+        return None
+    arr = np.frombuffer(b''.join(raws), np.uint8).reshape(len(raws), size)
+    if not ((arr[:, :4] == arr[0, :4]).all() and (arr[:, 12:base] == arr[0, 12:base]).all()):
+        return None
+    sec = arr[:, 4:8].copy().view(e + 'i4')[:, 0].astype(np.int64)
+    nsec = arr[:, 8:12].copy().view(e + 'u4')[:, 0].astype(np.int64)
+    if (nsec >= 1_000_000_000).any():
+        return None
+    vals = np.empty((len(raws), 10))
+    vals[:, :7] = arr[:, base + O_POS:base + O_POS + 56].copy().view(e + 'f8')
+    vals[:, 7:] = arr[:, base + O_LIN:base + O_LIN + 24].copy().view(e + 'f8')
+    return sec * 1_000_000_000 + nsec, frame_id, child, vals
 
 
 def vector3_stamped(stamp_ns: int, xyz, frame_id: str = ERROR_FRAME) -> bytes:
@@ -390,6 +422,17 @@ class _Samples:
         self.stamp[k] = stamp
         self.vals[k] = vals
         self.n = k + 1
+        return k
+
+    def extend(self, stamps, vals) -> int:
+        """Append rows; returns the index of the first."""
+        k, m = self.n, len(stamps)
+        while self.n + m > self.stamp.size:
+            self.stamp = np.concatenate([self.stamp, np.empty_like(self.stamp)])
+            self.vals = np.concatenate([self.vals, np.empty_like(self.vals)])
+        self.stamp[k:k + m] = stamps
+        self.vals[k:k + m] = vals
+        self.n = k + m
         return k
 
     def trajectory(self, name, rows=None) -> ne.Trajectory:
@@ -590,6 +633,44 @@ class AnalyzerCore:
             r.waiting[stamp] = k
         else:
             r.pairs.append((k, j))
+
+    def on_solutions(self, index: int, raws) -> None:
+        """``on_solution(index, raw)`` for each of ``raws`` in order, with the same counts, samples,
+        recording and pairs; a batch of one stream whose messages are all accepted goes through as
+        one array operation, any other batch message by message."""
+        if not raws:
+            return
+        r = self.runs[index]
+        t = r.t
+        dec = decode_odometry_batch(raws) if len(raws) > 1 else None
+        if dec is not None:
+            stamps, frame_id, _child, vals = dec
+            q = vals[:, 3:7]
+            st = stamps.tolist()
+            if ((self.cfg['frame_id'] and frame_id != self.cfg['frame_id'])
+                    or not np.isfinite(vals).all() or not ((q * q).sum(axis=1) >= 1e-12).all()
+                    or len(set(st)) != len(st) or any(x in t.seen for x in st)):
+                dec = None
+        if dec is None:
+            for raw in raws:
+                self.on_solution(index, raw)
+            return
+        n = len(st)
+        t.received += n
+        k0 = t.samples.extend(stamps, vals)
+        t.seen.update(zip(st, range(k0, k0 + n)))
+        self._record(r, t.topic, st[0], raws[0])
+        r.rec.write_many(t.topic, st[1:], raws[1:])
+        t.recorded += n
+        if self.reference is None:
+            return
+        seen = self.reference.seen
+        for k, x in enumerate(st, k0):
+            j = seen.get(x)
+            if j is None:
+                r.waiting[x] = k
+            else:
+                r.pairs.append((k, j))
 
     def on_datum(self, raw) -> None:
         """A /datum NavSatFix (raw CDR).  The first valid one is used; a different later one is
@@ -828,10 +909,14 @@ def _run(args) -> int:
             names = [resolved[t] for t, _m in cfg['solutions']]
             ref_name = resolved.get(cfg['reference_topic']) if cfg['reference'] else None
 
-            def on_sol(k, raw):
-                if not core.finished:
-                    core.on_solution(k, raw)
-                    tracker.received(names[k])
+            inboxes = [[] for _ in cfg['solutions']]
+
+            def on_sols():          # after each take: every solution topic's messages as one batch
+                for k, box in enumerate(inboxes):
+                    if box and not core.finished:
+                        core.on_solutions(k, box)
+                        tracker.received(names[k], len(box))
+                    box.clear()
 
             def on_ref(raw):
                 if not core.finished:
@@ -846,7 +931,7 @@ def _run(args) -> int:
                                                      rosio.LATCHED_QOS, raw=True))
             for k, (topic, _mode) in enumerate(cfg['solutions']):
                 tracker.track(intake.subscription(intake.add(Odometry, topic, rosio.DATA_QOS,
-                                                             lambda raw, k=k: on_sol(k, raw))))
+                                                             inboxes[k].append)))
             if cfg['reference']:
                 tracker.track(intake.subscription(intake.add(Odometry, cfg['reference_topic'],
                                                              rosio.DATA_QOS, on_ref)))
@@ -855,7 +940,7 @@ def _run(args) -> int:
             log.info(f'reference: {ref_name}' if ref_name else
                      'reference none: recording the solutions only (no errors, no ADEV)')
             try:
-                complete = _spin(node, rosio, core, tracker, stop, cfg, log, intake)
+                complete = _spin(node, rosio, core, tracker, stop, cfg, log, intake, on_sols)
             finally:
                 intake.destroy()
             summaries = core.finish(complete)
@@ -885,7 +970,7 @@ def _run(args) -> int:
         node.destroy_node()
 
 
-def _spin(node, rosio, core: AnalyzerCore, tracker, stop, cfg, log, intake) -> bool:
+def _spin(node, rosio, core: AnalyzerCore, tracker, stop, cfg, log, intake, after_take) -> bool:
     """Spin until every input is complete (True) or a stop signal arrived (False)."""
     ex = rosio.make_executor()
     ex.add_node(node)
@@ -897,7 +982,9 @@ def _spin(node, rosio, core: AnalyzerCore, tracker, stop, cfg, log, intake) -> b
     try:
         while stop.signum is None:
             ex.spin_once(timeout_sec=0.0)             # datum, end of stream
-            if not intake.take(INTAKE_BATCH):
+            if intake.take(INTAKE_BATCH):
+                after_take()
+            else:
                 intake.wait(0.05)
             now = time.monotonic()
             if now >= next_compute or core.pending() >= COMPUTE_BATCH:

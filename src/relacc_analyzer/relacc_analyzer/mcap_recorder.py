@@ -120,6 +120,23 @@ class McapRecorder:
         self.counts[topic] += 1
         self.written += 1
 
+    def write_many(self, topic: str, log_times_ns, raws) -> None:
+        """``write(topic, t, raw)`` for each pair, in order."""
+        cid = self._channels.get(topic)
+        if cid is None:
+            raise RecorderError(f'{self.path}: topic {topic} not added (call add_topic first)')
+        if self.closed:
+            raise RecorderError(f'{self.path}: recorder is closed')
+        add = self._w.add_message
+        seq = self.counts[topic]
+        for t, raw in zip(log_times_ns, raws):
+            t = int(t)
+            add(cid, t, bytes(raw), t, seq)
+            seq += 1
+        n = seq - self.counts[topic]
+        self.counts[topic] = seq
+        self.written += n
+
     def flush(self) -> int:
         """Close the chunk in progress and pass everything to the OS; returns ``flushed``."""
         if not self.closed and self.flushed != self.written:
