@@ -1337,11 +1337,13 @@ class _NodeRun:
         last_n, last_t = 0, t0
         batch = o['publish_batch']
         intake = self.intake
+        housekeeping = rosio.Housekeeper(ex)   # GNSS, reference, datum, end of stream
         while True:
-            ex.spin_once(timeout_sec=0.0)       # GNSS, reference, datum, end of stream
             # take what is already delivered (up to a batch) before running the filter on it: one
             # kernel call and one conversion per batch instead of per message (never waits)
-            if not intake.take(batch) and not st.has_work():
+            took = intake.take(batch)
+            housekeeping(force=not took)
+            if not took and not st.has_work():
                 intake.wait(0.02)
             self._pump()
             if st.fatal:

@@ -35,7 +35,7 @@ from rclpy.qos import (
 
 __all__ = [
     'DATA_QOS', 'LATCHED_QOS', 'SENSOR_QOS', 'CLOCK_QOS', 'EOS_SUFFIX', 'DATUM_TOPIC',
-    'NodeError', 'RawIntake', 'eos_topic', 'data_qos', 'message_class', 'StreamPublisher', 'EosTracker',
+    'NodeError', 'RawIntake', 'Housekeeper', 'eos_topic', 'data_qos', 'message_class', 'StreamPublisher', 'EosTracker',
     'wait_for_subscribers', 'wait_acked', 'Counts', 'run_node', 'ros_args_split', 'make_executor', 'spin_until',
     'ns_to_stamp', 'stamp_to_ns', 'make_datum_msg', 'datum_from_msg', 'declare_parameters',
 ]
@@ -554,6 +554,25 @@ def make_executor(context=None):
     """The fast executor for lossless high-rate topics (``rclpy.experimental.EventsExecutor``)."""
     from rclpy.experimental import EventsExecutor
     return EventsExecutor(context=context)
+
+
+class Housekeeper:
+    """``spin_once(0)`` of an executor at most every ``period_s`` (or when forced): the low-rate
+    topics (end of stream, GNSS, datum) of a node whose data streams come through
+    :class:`RawIntake`.  An EventsExecutor's ``spin_once(timeout_sec=0)`` with nothing to do costs
+    about 110 us of wall time and 24 us of CPU here: once per taken batch it was a tenth of a
+    replay's EKF node."""
+
+    def __init__(self, executor, period_s: float = 0.005):
+        self.ex = executor
+        self.period = float(period_s)
+        self._next = 0.0
+
+    def __call__(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if force or now >= self._next:
+            self.ex.spin_once(timeout_sec=0.0)
+            self._next = now + self.period
 
 
 def spin_until(node, done: Callable[[], bool], executor=None, timeout_s: float | None = None,

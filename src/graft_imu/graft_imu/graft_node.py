@@ -659,10 +659,12 @@ def _run(args) -> int:
         next_log = time.monotonic() + period if period else math.inf
         last_n, last_t = 0, time.monotonic()
         forwarded = False
+        housekeeping = rosio.Housekeeper(ex)       # end of stream (the data come through intake)
         try:
             while True:
-                ex.spin_once(timeout_sec=0.0)          # end of stream (the data come through intake)
-                if not drain():
+                took = drain()
+                housekeeping(force=not took)
+                if not took:
                     intake.wait(0.05)
                 now = time.monotonic()
                 if now >= next_log:

@@ -980,9 +980,11 @@ def _spin(node, rosio, core: AnalyzerCore, tracker, stop, cfg, log, intake, afte
     period = cfg['progress_period']
     next_log = t0 + period if period else math.inf
     try:
+        housekeeping = rosio.Housekeeper(ex)          # datum, end of stream
         while stop.signum is None:
-            ex.spin_once(timeout_sec=0.0)             # datum, end of stream
-            if intake.take(INTAKE_BATCH):
+            took = intake.take(INTAKE_BATCH)
+            housekeeping(force=not took)
+            if took:
                 after_take()
             else:
                 intake.wait(0.05)
