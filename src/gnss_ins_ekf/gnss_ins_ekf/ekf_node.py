@@ -1313,7 +1313,11 @@ class _NodeRun:
                                                     raw=True)
             self.tracker.track(self.ref_sub)
         self.datum_topic = node.resolve_topic_name(TOPIC_DATUM)
-        datum_sub = node.create_subscription(self.NavSatFix, TOPIC_DATUM, self.on_datum, rosio.LATCHED_QOS)
+        # /datum through the intake too: taken in the same pass as the IMU samples, so it cannot wait
+        # in the executor's queue behind the end-of-stream markers
+        self.intake.add(self.NavSatFix, TOPIC_DATUM, rosio.LATCHED_QOS,
+                        lambda raw: self.on_datum(self.deserialize(raw, self.NavSatFix)))
+        datum_sub = None
         ms = o['min_subscribers']
         self.odom = rosio.StreamPublisher(node, self.Odometry, TOPIC_ODOM, rosio.DATA_QOS, ms)
         self.fix = (rosio.StreamPublisher(node, self.NavSatFix, TOPIC_FIX, rosio.DATA_QOS, o['min_subscribers_fix'])
@@ -1337,7 +1341,8 @@ class _NodeRun:
         last_n, last_t = 0, t0
         batch = o['publish_batch']
         intake = self.intake
-        housekeeping = rosio.Housekeeper(ex)   # GNSS, reference, datum, end of stream
+        housekeeping = rosio.Housekeeper(ex)   # GNSS, reference, end of stream
+        t_datum_wait = None
         while True:
             # take what is already delivered (up to a batch) before running the filter on it: one
             # kernel call and one conversion per batch instead of per message (never waits)
@@ -1354,9 +1359,20 @@ class _NodeRun:
                 # the reference only initialises: stop receiving it (half of a replay's messages)
                 self.node.destroy_subscription(self.ref_sub)
                 self.ref_sub = None
-            if st.input_complete() and not st.imu_q:
-                break
-            if st.input_complete() and st.filter is None and (st.init is not None or st.ref_done):
+            done = st.input_complete() and (not st.imu_q or (st.filter is None and (st.init is not None
+                                                                                   or st.ref_done)))
+            if done and intake.take(batch):
+                continue            # delivered meanwhile (the latched /datum): processed first
+            if done and st.datum is None and not st.datum_from_fix \
+                    and self.node.count_publishers(self.datum_topic) > 0:
+                # every stream ended before /datum arrived: an end-of-stream marker can overtake the
+                # latched datum (delivered to a late-matched reader after a heartbeat round); its
+                # publisher waits for our acknowledgement, so wait while it lives (bounded)
+                t_datum_wait = t_datum_wait or time.monotonic()
+                if time.monotonic() - t_datum_wait < o['discovery_wait']:
+                    intake.wait(0.02)
+                    continue
+            if done:
                 break
             now = time.monotonic()
             if o['live'] and o['idle_timeout'] and self.t_last_imu is not None \
