@@ -3,7 +3,8 @@
     scripts/ws-env python bench/bench_graft_live.py [--seconds 30] [--rate 200] [--jitter-ms 1.0]
                                                     [--throughput-n 20000] [--seed 1]
 
-1. Core cost: ``GraftCore.process`` per message in this process (no DDS), class all, grade mems.
+1. Core cost: ``GraftCore.process`` (live) and ``process_many`` (replay batches) per message in
+   this process (no DDS), class all, grade mems.
 2. Latency (live mode): a driver (this process) publishes sensor_msgs/Imu on /imu/data at ``--rate``
    Hz with uniform +-``--jitter-ms`` jitter on the interval (seeded), sensor-data QoS, stamps = the
    sample times; graft_node runs as in docs/graft_node.md (input_qos sensor_data, exit_on_eos
@@ -39,15 +40,28 @@ def _node_cmd(*args):
     return [str(ROOT / 'scripts' / 'ros2run'), 'graft_imu', 'graft_node', '--ros-args', *args]
 
 
-def core_cost(raws):
+def core_cost(raws, batch=0):
+    """us per message of GraftCore.process (batch 0: live path) or process_many in batches of
+    ``batch`` messages (the replay path: one array operation per one-layout batch)."""
     from graft_imu import graft_node as gn
     p = gn.check_params({'error_class': 'all', 'grade': 'mems', 'nominal_rate': 200.0})
     core = gn.make_core(p)
     gn.warm_up(p['grade_obj'])
+    core.process_many(raws[:batch or 1])
+    rest = raws[batch or 1:]
     t0 = time.perf_counter()
-    for r in raws:
-        core.process(r)
-    return (time.perf_counter() - t0) / len(raws) * 1e6
+    if batch:
+        for k in range(0, len(rest), batch):
+            core.process_many(rest[k:k + batch])
+    else:
+        for r in rest:
+            core.process(r)
+    return (time.perf_counter() - t0) / len(rest) * 1e6
+
+
+def gn_batch():
+    from graft_imu import graft_node as gn
+    return gn.BATCH
 
 
 def _pct(x, q):
@@ -73,7 +87,8 @@ def main(argv=None):
     warm = int(a.rate)                        # 1 s of warm-up messages, not measured
     raws, stamps, _g, _f = imu_raws(warm + n_live, a.rate, seed=a.seed,
                                     jitter_ns=int(a.jitter_ms * 1e6))
-    print(f'core: GraftCore.process {core_cost(raws[:20000]):.1f} us/message (class all, grade mems, '
+    print(f'core: GraftCore.process {core_cost(raws[:20000]):.1f} us/message, process_many in batches '
+          f'of {gn_batch()} {core_cost(raws[:20000], gn_batch()):.2f} us/message (class all, grade mems, '
           f'in process, no DDS)')
 
     import rclpy
@@ -143,7 +158,6 @@ def main(argv=None):
             t_last['t'] = time.monotonic_ns()
             tracker.received('/bench/grafted')
         spub = rosio.StreamPublisher(node, Imu, '/bench/imu', rosio.DATA_QOS)
-        spub._eos_pub()
         rsub = node.create_subscription(Imu, '/bench/grafted', on_rel, rosio.DATA_QOS, raw=True)
         tracker.track(rsub)
         procs.append(subprocess.Popen(_node_cmd(
