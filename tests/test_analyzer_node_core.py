@@ -215,6 +215,18 @@ def accepted(tr):
     return tr.take(np.flatnonzero(ok & first))
 
 
+def assert_same_run(a, b):
+    """Two run directories hold the same ADEV (text), solution arrays, counts and coverage;
+    returns a's run.json."""
+    assert (a / 'adev.json').read_text() == (b / 'adev.json').read_text()
+    za, zb = np.load(a / 'solution.npz'), np.load(b / 'solution.npz')
+    for f in runs.FIELDS:
+        np.testing.assert_array_equal(za[f], zb[f])
+    ja, jb = (json.loads((d / 'run.json').read_text()) for d in (a, b))
+    assert ja['counts'] == jb['counts'] and ja['coverage'] == jb['coverage']
+    return ja
+
+
 def test_core_order_independent_and_equal_to_batch(bag, tmp_path):
     datum_raw = ab.bag_topic_raw(bag.path, '/datum')[0]
     docs = []
@@ -235,13 +247,7 @@ def test_core_order_independent_and_equal_to_batch(bag, tmp_path):
     ref = bag.decoded['/reference/odometry']
     for mode, topic in ab.SOLUTION_TOPICS.items():
         a, b = docs[0][mode], docs[1][mode]
-        # arrival order changes nothing: identical arrays, identical ADEV
-        assert (a / 'adev.json').read_text() == (b / 'adev.json').read_text()
-        za, zb = np.load(a / 'solution.npz'), np.load(b / 'solution.npz')
-        for f in runs.FIELDS:
-            np.testing.assert_array_equal(za[f], zb[f])
-        ja, jb = (json.loads((d / 'run.json').read_text()) for d in (a, b))
-        assert ja['counts'] == jb['counts'] and ja['coverage'] == jb['coverage']
+        ja = assert_same_run(a, b)      # arrival order changes nothing: identical arrays, identical ADEV
         # equal to the batch on the accepted samples (independent decoding and rule)
         sol = accepted(bag.decoded[topic])
         err = ne.compute_errors(sol, ref, DATUM_RAD)
@@ -320,12 +326,7 @@ def test_batches_equal_one_at_a_time(bag, ts, tmp_path):
         outs.append({m: out / runs.run_name('tactical', 'gbias', m) for m in ab.SOLUTION_TOPICS})
     for mode in ab.SOLUTION_TOPICS:
         a, b = outs[0][mode], outs[1][mode]
-        assert (a / 'adev.json').read_text() == (b / 'adev.json').read_text()
-        za, zb = np.load(a / 'solution.npz'), np.load(b / 'solution.npz')
-        for f in runs.FIELDS:
-            np.testing.assert_array_equal(za[f], zb[f])
-        ja, jb = (json.loads((d / 'run.json').read_text()) for d in (a, b))
-        assert ja['counts'] == jb['counts'] and ja['coverage'] == jb['coverage']
+        assert_same_run(a, b)
         ra, rb = (dds.read_mcap_both(d / f'{d.name}.mcap') for d in (a, b))
         assert ra['stats'] == rb['stats']
         for t in ra['mcap']:
