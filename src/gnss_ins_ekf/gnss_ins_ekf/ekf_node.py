@@ -1162,13 +1162,11 @@ class _NodeRun:
         self.ref_sub = None
         self.intake = None
         self.published = 0
-        self.n_taken = 0          # IMU messages taken from DDS
         self.t_start = None
 
     # --- callbacks ------------------------------------------------------------------------------------
     def on_imu(self, raw):
         st = self.stream
-        self.n_taken += 1
         now = time.monotonic()
         if self.t_first_imu is None:
             self.t_first_imu = now
@@ -1317,7 +1315,6 @@ class _NodeRun:
         # in the executor's queue behind the end-of-stream markers
         self.intake.add(self.NavSatFix, TOPIC_DATUM, rosio.LATCHED_QOS,
                         lambda raw: self.on_datum(self.deserialize(raw, self.NavSatFix)))
-        datum_sub = None
         ms = o['min_subscribers']
         self.odom = rosio.StreamPublisher(node, self.Odometry, TOPIC_ODOM, rosio.DATA_QOS, ms)
         self.fix = (rosio.StreamPublisher(node, self.NavSatFix, TOPIC_FIX, rosio.DATA_QOS, o['min_subscribers_fix'])
@@ -1389,11 +1386,11 @@ class _NodeRun:
                          + (f'; waiting for {wait}' if wait else ''))
                 last_n, last_t, next_log = n, now, now + period
         try:
-            return self._end(ex, outs, datum_sub)
+            return self._end(ex, outs)
         finally:
             intake.destroy()
 
-    def _end(self, ex, outs, datum_sub):
+    def _end(self, ex, outs):
         rosio, log, o, st = self.rosio, self.log, self.o, self.stream
         t_in = time.monotonic()
         cpu_in = time.process_time() - self.cpu_start
