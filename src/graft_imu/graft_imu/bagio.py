@@ -442,6 +442,122 @@ class _McapRecovery:
 # reader
 
 
+# --- fast reading of indexed MCAP files --------------------------------------------------------
+# rosbags reads every message through several BytesIO objects and a heapq merge of the chunks
+# (2.6 us per message here; a player reads a bag twice: the check pass and the replay).  For the
+# usual file, whose chunks follow each other in log time, the order rosbags gives -- log time, then
+# the chunk's file offset, then the record order within the chunk -- is simply chunk after chunk,
+# each chunk's messages stably sorted by log time.  ``_mcap_chunk_messages`` yields exactly that,
+# reading the chunk records with one struct call per record; every other layout (overlapping
+# chunks, unindexed files, another storage) goes through rosbags.  Tests compare both paths.
+_MCAP_MESSAGE_HEAD = struct.Struct('<QHIQQ')    # record length, channel id, sequence, log, publish time
+_MCAP_RECORD_LENGTH = struct.Struct('<Q')
+
+
+def _mcap_sources(reader, conns):
+    """``[(storage, channel ids, {id: (topic, msgtype)})]`` when every storage of the rosbags
+    ``reader`` is an indexed MCAP file without per-message compression, else None (then rosbags
+    reads)."""
+    try:
+        from rosbags.rosbag2.reader import DirectoryReader
+        from rosbags.rosbag2.storage_mcap import McapReader
+    except ImportError:     # pragma: no cover - other rosbags layout: always correct, only slower
+        return None
+    inner = getattr(reader, 'storage', None)
+    if isinstance(inner, McapReader):
+        storages, by_dir = [inner], False
+    elif isinstance(inner, DirectoryReader):
+        if getattr(inner.metadata, 'compression_mode', None) == 'message':
+            return None     # every message zstd-compressed on its own
+        storages, by_dir = list(inner.storages), True
+    else:
+        return None
+    out = []
+    for st in storages:
+        if not isinstance(st, McapReader) or not st.chunks or st.bio is None:
+            return None
+        chmap = {}
+        for x in st.connections:
+            if by_dir:      # the directory-level connection this storage's channel stands for
+                y = next((y for y in conns if y.topic == x.topic and y.msgtype == x.msgtype and y.ext == x.ext
+                          and (not x.digest or not y.digest or y.digest == x.digest)), None)
+            else:
+                y = x if any(c.id == x.id for c in conns) else None
+            if y is not None:
+                chmap[x.id] = (y.topic, y.msgtype)
+        out.append((st, set(chmap), chmap))
+    return out
+
+
+def _selected_chunks(st, ids, start, stop):
+    """The chunks rosbags would read (window overlap, a wanted channel indexed in them)."""
+    return [c for c in st.chunks
+            if (start is None or start < c.message_end_time + 1) and (stop is None or c.message_start_time < stop)
+            and any(c.channel_count.get(cid, 0) for cid in ids)]
+
+
+def _chunks_in_sequence(st, ids, start, stop) -> bool:
+    """True when the selected chunks, in file order, follow each other in log time (a tie at a
+    boundary is fine: rosbags breaks it by file offset, which is the file order)."""
+    prev = None
+    for c in sorted(_selected_chunks(st, ids, start, stop), key=lambda c: c.chunk_start_offset):
+        if prev is not None and c.message_start_time < prev.message_end_time:
+            return False
+        prev = c
+    return True
+
+
+def _mcap_chunk_messages(path, st, ids, chmap, start, stop):
+    from zlib import crc32
+    from rosbags.rosbag2.storage_mcap import DECOMPRESSORS
+    lo = -(2 ** 63) if start is None else start
+    hi = 2 ** 64 if stop is None else stop
+    unpack_head = _MCAP_MESSAGE_HEAD.unpack_from
+    unpack_len = _MCAP_RECORD_LENGTH.unpack_from
+    bio = st.bio
+    for c in sorted(_selected_chunks(st, ids, start, stop), key=lambda c: c.chunk_start_offset):
+        where = f'{path}: MCAP chunk at byte {c.chunk_start_offset}'
+        bio.seek(c.chunk_start_offset + 9 + 24)
+        (crc,) = struct.unpack('<I', bio.read(4))
+        bio.seek(c.chunk_start_offset + 9 + 40 + len(c.compression))
+        data = bio.read(c.compressed_size)
+        if len(data) != c.compressed_size:
+            raise BagError(f'{where}: file ends inside the chunk')
+        if c.compression not in DECOMPRESSORS:
+            raise BagError(f'{where}: unsupported chunk compression {c.compression!r}')
+        raw = DECOMPRESSORS[c.compression](data, c.uncompressed_size)
+        if len(raw) != c.uncompressed_size:
+            raise BagError(f'{where}: chunk size mismatch: expected {c.uncompressed_size} bytes, got {len(raw)}')
+        if crc and crc32(raw) != crc:
+            raise BagError(f'{where}: chunk checksum mismatch')
+        found = []
+        pos, end = 0, len(raw)
+        while pos < end:
+            if pos + 9 > end:
+                raise BagError(f'{where}: record cut at chunk byte {pos}')
+            if raw[pos] == 0x05:
+                if pos + 31 > end:
+                    raise BagError(f'{where}: message record cut at chunk byte {pos}')
+                length, ch, _seq, t, _pub = unpack_head(raw, pos + 1)
+                if length < 22:
+                    raise BagError(f'{where}: message record of {length} bytes at chunk byte {pos}')
+                if ch in ids and lo <= t < hi:
+                    found.append((t, pos + 31, pos + 9 + length, ch))
+            else:
+                (length,) = unpack_len(raw, pos + 1)
+            pos += 9 + length
+        if pos != end:
+            raise BagError(f'{where}: last record runs {pos - end} bytes past the chunk')
+        found.sort(key=_first)          # stable: ties keep the record order, as rosbags does
+        for t, a, b, ch in found:
+            topic, msgtype = chmap[ch]
+            yield topic, msgtype, t, raw[a:b]
+
+
+def _first(item):
+    return item[0]
+
+
 def _detect(path: Path) -> str:
     """'dir', 'mcap', 'db3' or 'ros1' (raises BagError)."""
     if not path.exists():
@@ -683,6 +799,11 @@ class BagReader:
             yield from self._messages_ros1(conns, start_ns, stop_ns)
             return
         try:
+            fast = _mcap_sources(self._reader, conns)
+            if fast is not None and all(_chunks_in_sequence(st, ids, start_ns, stop_ns) for st, ids, _m in fast):
+                for st, ids, chmap in fast:     # storages one after the other, as rosbags reads them
+                    yield from _mcap_chunk_messages(self.path, st, ids, chmap, start_ns, stop_ns)
+                return
             for conn, t, raw in self._reader.messages(connections=conns, start=start_ns, stop=stop_ns):
                 yield conn.topic, conn.msgtype, t, raw
         except BagError:

@@ -422,3 +422,96 @@ def test_digests_are_content_not_identity(small):
     _path, written = small['mcap']
     digests = {hashlib.sha256(raw).digest() for _t, _ts, raw in written}
     assert len(digests) == len(written)
+
+
+# ------------------------------------------------------------------- fast MCAP path vs rosbags
+
+def _both_paths(monkeypatch, path, *args):
+    """(messages via the fast MCAP path, messages via rosbags, number of fast chunk reads)."""
+    calls = []
+    real = bagio._mcap_chunk_messages
+
+    def counting(*a):
+        calls.append(a[1])
+        return real(*a)
+    with monkeypatch.context() as m:
+        m.setattr(bagio, '_mcap_chunk_messages', counting)
+        with BagReader(path) as r:
+            fast = list(r.messages(*args))
+    with monkeypatch.context() as m:
+        m.setattr(bagio, '_mcap_sources', lambda *a: None)
+        with BagReader(path) as r:
+            slow = list(r.messages(*args))
+    return fast, slow, len(calls)
+
+
+def _write_ordered(path, n, compression=None, jitter=False):
+    """IMU + GNSS with equal log times at every GNSS epoch (ties across topics, also at chunk
+    boundaries); ``jitter``: within every 50 messages the log times are shuffled (chunks do not
+    overlap but are not sorted inside)."""
+    rng = np.random.default_rng(5)
+    with BagWriter(path, compression=compression) as w:
+        w.add_topic('/imu/reference', IMU)
+        w.add_topic('/gnss/fix', NAVSATFIX)
+        w.add_topic('/other', IMU)
+        order = np.arange(n)
+        if jitter:
+            order = np.concatenate([rng.permutation(order[i:i + 50]) for i in range(0, n, 50)])
+        for i in order:
+            t = T0 + int(i) * 5_000_000
+            w.write('/imu/reference', t, imu_dict(int(i), t))
+            if i % 40 == 0:
+                w.write('/gnss/fix', t, fix_dict(int(i), t))
+                w.write('/other', t, imu_dict(-int(i), t))
+
+
+@pytest.mark.parametrize('compression,jitter,n', [(None, False, 12000), ('zstd', False, 12000), (None, True, 2400)])
+def test_fast_mcap_reading_equals_rosbags(tmp_path, monkeypatch, compression, jitter, n):
+    """12000 samples: ~4 MB, several 1-MiB chunks; jitter: one chunk whose records are not in
+    log-time order (a boundary inside a shuffled block would make chunks overlap: rosbags path)."""
+    path = tmp_path / 'b'
+    _write_ordered(path, n, compression, jitter)
+    with BagReader(path) as r:
+        t0 = r.start_ns
+    dur = n * 5_000_000
+    cases = [(), (['/imu/reference', '/gnss/fix'],), (['/gnss/fix'],),
+             (None, t0 + dur // 10, t0 + dur * 7 // 10), (['/imu/reference'], t0 + dur // 2, None)]
+    for args in cases:
+        fast, slow, chunks = _both_paths(monkeypatch, path, *args)
+        assert chunks >= 1, args            # the fast path was taken
+        assert fast == slow and len(fast) > 0, args
+    # a bare .mcap file goes the same way
+    fast, slow, chunks = _both_paths(monkeypatch, path / 'b.mcap')
+    assert chunks >= 1 and fast == slow
+
+
+def test_overlapping_mcap_chunks_go_through_rosbags(tmp_path, monkeypatch):
+    """Chunks overlapping in log time (written out of order): the exact rosbags merge is used."""
+    path = tmp_path / 'o'
+    rng = np.random.default_rng(9)
+    with BagWriter(path) as w:
+        w.add_topic('/imu/reference', IMU)
+        for i in rng.permutation(9000):
+            t = T0 + int(i) * 5_000_000
+            w.write('/imu/reference', t, imu_dict(int(i), t))
+    fast, slow, chunks = _both_paths(monkeypatch, path)
+    assert chunks == 0 and fast == slow
+    assert [t for _a, _b, t, _c in fast] == sorted(t for _a, _b, t, _c in fast)
+
+
+def test_corrupt_mcap_chunk_is_one_line_naming_file_and_offset(tmp_path):
+    path = tmp_path / 'c'
+    _write_ordered(path, 6000)
+    f = path / 'c.mcap'
+    with BagReader(path) as r:
+        chunk = sorted(r._reader.storage.storages[0].chunks, key=lambda c: c.chunk_start_offset)[1]
+    data = bytearray(f.read_bytes())
+    first_record = chunk.chunk_start_offset + 9 + 40 + len(chunk.compression)
+    assert data[first_record] == 0x05
+    data[first_record + 1:first_record + 9] = struct.pack('<Q', 10 ** 9)   # record length past the chunk
+    f.write_bytes(bytes(data))
+    with BagReader(path) as r:
+        with pytest.raises(BagError) as err:
+            list(r.messages())
+    msg = str(err.value)
+    assert '\n' not in msg and str(path) in msg and f'chunk at byte {chunk.chunk_start_offset}' in msg
