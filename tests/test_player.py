@@ -298,3 +298,27 @@ def test_clock_datum_topic_and_params_file(tmp_path, ros2run, ros_env):
     first, last = synth_bag.BASE_NS, truth['/gnss/fix'][-1][0]   # the /datum message opens the bag
     assert clock.size >= 2 and np.all(np.diff(clock) > 0)
     assert clock[0] >= first and clock[-1] <= last and clock[-1] >= last - 50_000_000
+
+
+def test_waits_for_every_datum_consumer(tmp_path, ros2run, ros_env):
+    """min_subscribers_datum:=2: the player does not end while only one /datum reader matched (a
+    consumer reading no GNSS or reference, like the analyzer, may come later); the second reader,
+    started after all data were published, still gets the latched datum.  The default rule (one
+    /datum reader once GNSS has subscribers) would have ended the player before it."""
+    bag = tmp_path / 'b'
+    synth_bag.make_imu_gnss_bag(bag, n_imu=2000, gnss_every=100, datum=(45.25, 7.5, 300.0))
+    sub = start_sub(ros_env, tmp_path / 'sub', IMU_T, FIX_T)
+    time.sleep(0.5)
+    player = start_player(ros2run, ros_env, f'bag:={bag}', 'min_subscribers_datum:=2', 'eos_wait:=60.0')
+    time.sleep(6.0)     # start-up ~1.5 s, 2020 messages < 0.1 s: with the default rule it has ended
+    still = player.poll() is None
+    late = start_sub(ros_env, tmp_path / 'late')
+    lrc, _o, lerr = finish(late)
+    prc, _o, perr = finish(player)
+    src, _o, serr = finish(sub)
+    assert still, f'the player ended with one /datum reader: {perr[-2000:]}'
+    assert prc == 0 and lrc == 0 and src == 0, perr[-2000:] + lerr[-2000:] + serr[-2000:]
+    assert 'still no subscription on /datum' not in perr
+    datum = json.loads((tmp_path / 'late' / 'summary.json').read_text())['datum']
+    assert (datum['lat'], datum['lon'], datum['h']) == (45.25, 7.5, 300.0)
+

@@ -37,7 +37,7 @@ def main(argv=None):
                     help='stop taking messages for --pause seconds after this many (a slow consumer)')
     ap.add_argument('--pause', type=float, default=0.0)
     ap.add_argument('--clock', action='store_true', help='also record /clock (list of ns)')
-    ap.add_argument('topics', nargs='+', help='TOPIC:pkg/msg/Type')
+    ap.add_argument('topics', nargs='*', help='TOPIC:pkg/msg/Type (none: only the latched /datum)')
     a = ap.parse_args(argv)
     out = pathlib.Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -81,7 +81,7 @@ def main(argv=None):
     ok = False
     while time.monotonic() - t0 < a.timeout:
         ex.spin_once(timeout_sec=0.2)
-        if tracker.all_complete() and (a.no_datum or datum):
+        if (tracker.all_complete() or not a.topics) and (a.no_datum or datum):
             ok = True
             break
     if a.clock:

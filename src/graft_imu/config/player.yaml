@@ -17,6 +17,7 @@
     min_subscribers_imu: -1    # -1 = min_subscribers
     min_subscribers_gnss: -1
     min_subscribers_reference: -1
+    min_subscribers_datum: -1
     wait_timeout: 0.0          # 0 = wait for subscribers forever
     ack_timeout: 0.0           # 0 = wait for acknowledgements forever
     eos_wait: 30.0             # bound on waiting for eos and /datum subscriptions at the end

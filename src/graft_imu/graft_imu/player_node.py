@@ -63,6 +63,10 @@ parameters:
                       subscription (and, when GNSS or reference have subscribers, a /datum
                       subscription) matched: latched messages reach only subscriptions matched
                       while the player lives (default 30)
+  min_subscribers_datum  /datum subscriptions to wait for (bounded by eos_wait) before the end of
+                      stream; -1 = one when GNSS or reference have subscribers (default).  Set it to
+                      the number of datum consumers (e.g. EKF + analyzer = 2) when one of them reads
+                      no GNSS or reference itself: else it may match after the player exited
   allow_backwards     header stamps going backwards within a topic are a fatal error found before
                       publishing anything (default); true = warn with topic and index and go on
   progress_period     seconds between progress log lines (default 5)
@@ -87,6 +91,7 @@ PARAMS: dict[str, tuple[Any, str]] = {
     'wait_timeout': (0.0, 'seconds to wait for subscribers (0 = forever)'),
     'ack_timeout': (0.0, 'seconds to wait for acknowledgements (0 = forever)'),
     'eos_wait': (30.0, 'seconds to wait for eos and /datum subscriptions to match at the end'),
+    'min_subscribers_datum': (-1, '/datum subscriptions to wait for at the end (-1 = one when GNSS or reference are read)'),
     'allow_backwards': (False, 'header stamps going backwards: warn instead of failing'),
     'progress_period': (5.0, 'seconds between progress log lines'),
 }
@@ -422,7 +427,10 @@ def _run(node, log, rosio, reader: BagReader, p: dict) -> int:
         out = [rosio.eos_topic(sp.topic) for sp in streams.values()
                if sp.eos_subscription_count() < sp.subscription_count()]
         geo = (streams['gnss'], streams['reference'])      # their consumers need the datum
-        if any(sp.subscription_count() for sp in geo) and not datum_pub.get_subscription_count():
+        need = int(p['min_subscribers_datum'])
+        if need < 0:
+            need = 1 if any(sp.subscription_count() for sp in geo) else 0
+        if datum_pub.get_subscription_count() < need:
             out.append(datum_pub.topic_name)
         return out
     deadline = time.monotonic() + max(float(p['eos_wait']), 0.0)

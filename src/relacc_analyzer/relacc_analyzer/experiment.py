@@ -398,6 +398,10 @@ def node_params(chain, cfg, facts, runs_dir, log_dir, bag_reference):
     for k, v in an.items():
         if k not in ('reference',) and k not in analyzer:
             analyzer[k] = v
+    # the EKF (always) and the analyzer (unless given a datum) read the latched /datum; the analyzer
+    # reads no GNSS or reference, so the player must wait for its /datum reader too: seen on a 60-s
+    # bag, the player done 1.5 s after start and the analyzer waiting for the datum until killed
+    player['min_subscribers_datum'] = 1 if analyzer.get('datum') else 2
     return {'player': (player, []), 'graft': (graft, []), 'ekf': ekf, 'analyzer': (analyzer, [])}
 
 
