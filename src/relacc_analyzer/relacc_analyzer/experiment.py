@@ -443,12 +443,33 @@ def ekf_params(chain, cfg, facts, log_dir):
 #: fell from 11.7k to 1.9k msg/s and the graft node of a replay to 2-3.5k msg/s with its DDS
 #: threads at ~85 % CPU.  With the limit a full reader leaves new samples unacknowledged and the
 #: writer re-sends them (RELIABLE: nothing is lost; every count is checked); the backlog stays small.
+#: (3) The six per-sample data streams (``DATA_STREAMS``; profiles named by topic, as rmw_fastrtps
+#: looks them up) publish ASYNCHRONOUSLY through a flow controller (period 1 ms, 2 MB per period: no
+#: rate limit at these sizes): the writer's sender thread sends what was queued meanwhile as one
+#: RTPS message, one shared-memory push and one reader wake-up per group instead of per sample.
+#: It pays off when the cores are contended (two chains on two cores): the 60-min experiment
+#: via ROS 998.7 s -> see docs/experiment.md.  Latched topics (/datum, */eos) stay SYNCHRONOUS: with
+#: every writer asynchronous a late-matched reader got the latched /datum late or never (2 of 4
+#: test runs).  Needs RMW_FASTRTPS_PUBLICATION_MODE=AUTO (else rmw_fastrtps imposes its own mode;
+#: ``dds_environment`` sets it unless the caller did).
+DATA_STREAMS = (TOPIC_IMU_IN, TOPIC_REF, TOPIC_FIX, TOPIC_IMU_OUT, TOPIC_FWD, TOPIC_SMOOTH)
+_BLOCK = '<reliability><max_blocking_time><sec>0</sec><nanosec>500000000</nanosec></max_blocking_time></reliability>'
 FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 <!-- written by relacc-experiment: writes block up to 0.5 s (then rosio.StreamPublisher retries);
-     readers keep at most 250 unread samples (bounded backlog, see relacc_analyzer/experiment.py) -->
+     readers keep at most 250 unread samples (bounded backlog); the data streams publish
+     asynchronously in groups (see relacc_analyzer/experiment.py; needs RMW_FASTRTPS_PUBLICATION_MODE=AUTO) -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <data_writer profile_name="relacc_blocking_writer" is_default_profile="true">
-    <qos><reliability><max_blocking_time><sec>0</sec><nanosec>500000000</nanosec></max_blocking_time></reliability></qos>
+  <participant profile_name="relacc_participant" is_default_profile="true">
+    <rtps><flow_controller_descriptor_list><flow_controller_descriptor>
+      <name>relacc_groups</name><scheduler>FIFO</scheduler>
+      <max_bytes_per_period>2000000</max_bytes_per_period><period_ms>1</period_ms>
+    </flow_controller_descriptor></flow_controller_descriptor_list></rtps>
+  </participant>
+""" + ''.join(f"""  <data_writer profile_name="{t}">
+    <qos>{_BLOCK}<publishMode><kind>ASYNCHRONOUS</kind><flow_controller_name>relacc_groups</flow_controller_name></publishMode></qos>
+  </data_writer>
+""" for t in DATA_STREAMS) + f"""  <data_writer profile_name="relacc_blocking_writer" is_default_profile="true">
+    <qos>{_BLOCK}</qos>
   </data_writer>
   <data_reader profile_name="relacc_bounded_reader" is_default_profile="true">
     <topic><resourceLimitsQos><max_samples>250</max_samples><allocated_samples>250</allocated_samples>
@@ -469,7 +490,8 @@ def dds_environment(out):
     path.parent.mkdir(parents=True, exist_ok=True)
     if not path.is_file():
         path.write_text(FASTDDS_PROFILE)
-    return {'FASTRTPS_DEFAULT_PROFILES_FILE': str(path), 'FASTDDS_DEFAULT_PROFILES_FILE': str(path)}
+    return {'FASTRTPS_DEFAULT_PROFILES_FILE': str(path), 'FASTDDS_DEFAULT_PROFILES_FILE': str(path),
+            'RMW_FASTRTPS_PUBLICATION_MODE': os.environ.get('RMW_FASTRTPS_PUBLICATION_MODE', 'AUTO')}
 
 
 def write_params_file(path, params):
