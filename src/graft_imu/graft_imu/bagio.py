@@ -448,14 +448,12 @@ class _McapRecovery:
 # usual file, whose chunks follow each other in log time, the order rosbags gives -- log time, then
 # the chunk's file offset, then the record order within the chunk -- is simply chunk after chunk,
 # each chunk's messages stably sorted by log time.  ``_mcap_chunk_messages`` yields exactly that,
-# reading the chunk records with one struct call per record; every other layout (overlapping
-# chunks, unindexed files, another storage) goes through rosbags.  Tests compare both paths.
-_MCAP_MESSAGE_HEAD = struct.Struct('<QHIQQ')    # record length, channel id, sequence, log, publish time
-_MCAP_RECORD_LENGTH = struct.Struct('<Q')
-
+# reading the chunk records with one struct call per record (the record layouts and
+# ``_decompress`` of the recovery scan above); every other layout (overlapping chunks, unindexed
+# files, another storage) goes through rosbags.  Tests compare both paths.
 
 def _mcap_sources(reader, conns):
-    """``[(storage, channel ids, {id: (topic, msgtype)})]`` when every storage of the rosbags
+    """``[(storage, {channel id: (topic, msgtype)})]`` when every storage of the rosbags
     ``reader`` is an indexed MCAP file without per-message compression, else None (then rosbags
     reads)."""
     try:
@@ -485,47 +483,39 @@ def _mcap_sources(reader, conns):
                 y = x if any(c.id == x.id for c in conns) else None
             if y is not None:
                 chmap[x.id] = (y.topic, y.msgtype)
-        out.append((st, set(chmap), chmap))
+        out.append((st, chmap))
     return out
 
 
 def _selected_chunks(st, ids, start, stop):
-    """The chunks rosbags would read (window overlap, a wanted channel indexed in them)."""
-    return [c for c in st.chunks
-            if (start is None or start < c.message_end_time + 1) and (stop is None or c.message_start_time < stop)
-            and any(c.channel_count.get(cid, 0) for cid in ids)]
+    """The chunks rosbags would read (window overlap, a wanted channel indexed in them), in file order."""
+    return sorted((c for c in st.chunks
+                   if (start is None or start < c.message_end_time + 1) and (stop is None or c.message_start_time < stop)
+                   and any(c.channel_count.get(cid, 0) for cid in ids)),
+                  key=lambda c: c.chunk_start_offset)
 
 
-def _chunks_in_sequence(st, ids, start, stop) -> bool:
-    """True when the selected chunks, in file order, follow each other in log time (a tie at a
-    boundary is fine: rosbags breaks it by file offset, which is the file order)."""
-    prev = None
-    for c in sorted(_selected_chunks(st, ids, start, stop), key=lambda c: c.chunk_start_offset):
-        if prev is not None and c.message_start_time < prev.message_end_time:
-            return False
-        prev = c
-    return True
+def _chunks_in_sequence(chunks) -> bool:
+    """True when chunks in file order follow each other in log time (a tie at a boundary is fine:
+    rosbags breaks it by file offset, which is the file order)."""
+    return all(b.message_start_time >= a.message_end_time for a, b in zip(chunks, chunks[1:]))
 
 
-def _mcap_chunk_messages(path, st, ids, chmap, start, stop):
+def _mcap_chunk_messages(path, st, chunks, chmap, start, stop):
     from zlib import crc32
-    from rosbags.rosbag2.storage_mcap import DECOMPRESSORS
     lo = -(2 ** 63) if start is None else start
     hi = 2 ** 64 if stop is None else stop
-    unpack_head = _MCAP_MESSAGE_HEAD.unpack_from
-    unpack_len = _MCAP_RECORD_LENGTH.unpack_from
     bio = st.bio
-    for c in sorted(_selected_chunks(st, ids, start, stop), key=lambda c: c.chunk_start_offset):
+    for c in chunks:
         where = f'{path}: MCAP chunk at byte {c.chunk_start_offset}'
-        bio.seek(c.chunk_start_offset + 9 + 24)
-        (crc,) = struct.unpack('<I', bio.read(4))
+        bio.seek(c.chunk_start_offset + 9)
+        head = bio.read(28)
         bio.seek(c.chunk_start_offset + 9 + 40 + len(c.compression))
         data = bio.read(c.compressed_size)
-        if len(data) != c.compressed_size:
+        if len(head) != 28 or len(data) != c.compressed_size:
             raise BagError(f'{where}: file ends inside the chunk')
-        if c.compression not in DECOMPRESSORS:
-            raise BagError(f'{where}: unsupported chunk compression {c.compression!r}')
-        raw = DECOMPRESSORS[c.compression](data, c.uncompressed_size)
+        crc = _CHUNK(head, 0)[3]
+        raw = _decompress(where, data, c.compression, c.uncompressed_size)
         if len(raw) != c.uncompressed_size:
             raise BagError(f'{where}: chunk size mismatch: expected {c.uncompressed_size} bytes, got {len(raw)}')
         if crc and crc32(raw) != crc:
@@ -535,16 +525,13 @@ def _mcap_chunk_messages(path, st, ids, chmap, start, stop):
         while pos < end:
             if pos + 9 > end:
                 raise BagError(f'{where}: record cut at chunk byte {pos}')
-            if raw[pos] == 0x05:
-                if pos + 31 > end:
-                    raise BagError(f'{where}: message record cut at chunk byte {pos}')
-                length, ch, _seq, t, _pub = unpack_head(raw, pos + 1)
-                if length < 22:
+            op, length = _REC(raw, pos)
+            if op == 0x05:
+                if pos + 31 > end or length < 22:
                     raise BagError(f'{where}: message record of {length} bytes at chunk byte {pos}')
-                if ch in ids and lo <= t < hi:
+                ch, _seq, t, _pub = _MSG(raw, pos + 9)
+                if ch in chmap and lo <= t < hi:
                     found.append((t, pos + 31, pos + 9 + length, ch))
-            else:
-                (length,) = unpack_len(raw, pos + 1)
             pos += 9 + length
         if pos != end:
             raise BagError(f'{where}: last record runs {pos - end} bytes past the chunk')
@@ -800,9 +787,10 @@ class BagReader:
             return
         try:
             fast = _mcap_sources(self._reader, conns)
-            if fast is not None and all(_chunks_in_sequence(st, ids, start_ns, stop_ns) for st, ids, _m in fast):
-                for st, ids, chmap in fast:     # storages one after the other, as rosbags reads them
-                    yield from _mcap_chunk_messages(self.path, st, ids, chmap, start_ns, stop_ns)
+            plan = [(st, _selected_chunks(st, chmap, start_ns, stop_ns), chmap) for st, chmap in fast or ()]
+            if fast is not None and all(_chunks_in_sequence(chunks) for _st, chunks, _m in plan):
+                for st, chunks, chmap in plan:     # storages one after the other, as rosbags reads them
+                    yield from _mcap_chunk_messages(self.path, st, chunks, chmap, start_ns, stop_ns)
                 return
             for conn, t, raw in self._reader.messages(connections=conns, start=start_ns, stop=stop_ns):
                 yield conn.topic, conn.msgtype, t, raw

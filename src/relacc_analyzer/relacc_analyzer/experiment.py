@@ -448,7 +448,7 @@ def ekf_params(chain, cfg, facts, log_dir):
 #: rate limit at these sizes): the writer's sender thread sends what was queued meanwhile as one
 #: RTPS message, one shared-memory push and one reader wake-up per group instead of per sample.
 #: It pays off when the cores are contended (two chains on two cores): the 60-min experiment
-#: via ROS 998.7 s -> see docs/experiment.md.  Latched topics (/datum, */eos) stay SYNCHRONOUS: with
+#: via ROS 998.7 -> 853.7 s, one 60-min chain 88-90 -> 68-70 s (docs/experiment.md).  Latched topics (/datum, */eos) stay SYNCHRONOUS: with
 #: every writer asynchronous a late-matched reader got the latched /datum late or never (2 of 4
 #: test runs).  Needs RMW_FASTRTPS_PUBLICATION_MODE=AUTO (else rmw_fastrtps imposes its own mode;
 #: ``dds_environment`` sets it unless the caller did).
