@@ -53,7 +53,7 @@ from gnss_ins_ekf import contract
 
 from .mcap import (
     MCAP_MAGIC, BagError, McapRecovery, McapSummary, McapWriter, chunks_in_sequence, jazzy_typestore, one_line,
-    read_chunks, read_summary, register_type, rosbags_qos, selected_chunks,
+    chunk_messages, read_chunks, read_summary, register_type, rosbags_qos, selected_chunks,
 )
 
 __all__ = [
@@ -101,6 +101,21 @@ def stamp_reader(typestore, msgtype: str):
         sec, nsec = (le if raw[1] & 1 else be)(raw, 4)
         return sec * 1_000_000_000 + nsec
     return read
+
+
+def block_stamps(raws, reader) -> np.ndarray:
+    """``header.stamp`` [ns] (int64) of many raw CDR messages of one Header type, ``reader`` its
+    :func:`stamp_reader`: one array operation when they share one size and are little endian,
+    else message by message."""
+    n = len(raws)
+    size = len(raws[0]) if n else 0
+    if n and size >= 12 and all(len(r) == size for r in raws):
+        rows = np.frombuffer(b''.join(raws), np.uint8).reshape(n, size)
+        if (rows[:, 1] & 1).all():
+            sec = rows[:, 4:8].copy().view('<i4')[:, 0].astype(np.int64)
+            nsec = rows[:, 8:12].copy().view('<u4')[:, 0].astype(np.int64)
+            return sec * 1_000_000_000 + nsec
+    return np.fromiter((reader(r) for r in raws), np.int64, n)
 
 
 def pad_cdr(raw) -> bytes:
@@ -564,6 +579,57 @@ class BagReader:
                 return
             for conn, t, raw in self._reader.messages(connections=conns, start=start_ns, stop=stop_ns):
                 yield conn.topic, conn.msgtype, t, raw
+        except BagError:
+            raise
+        except Exception as err:
+            raise BagError(f'{self.path}: read error: {one_line(err)}') from None
+
+    def message_blocks(self, topics: Iterable[str], start_ns: int | None = None, stop_ns: int | None = None,
+                       block: int = 4096) -> Iterator[tuple[str, str, np.ndarray, list]]:
+        """The messages of :meth:`messages` in blocks: ``(topic, msgtype, log_time_ns (n,) int64, [raw
+        CDR])``, each topic's messages in the order :meth:`messages` gives them (blocks of different
+        topics interleave by chunk, not by message).  Indexed MCAP storages: one block per chunk and
+        topic, the records scanned by a compiled kernel (no Python work per message but the slice);
+        any other layout: :meth:`messages` grouped ``block`` at a time per topic."""
+        wanted = list(topics)
+        missing = [t for t in wanted if t not in self._topics]
+        if missing:
+            raise BagError(f'{self.path}: no topic {missing[0]} in the bag '
+                           f'(topics: {", ".join(sorted(self._topics)) or "none"})')
+        conns = [c for t in wanted for c in self._conns.get(t, [])]
+        plan = None
+        if conns and not self._recovery and self._reader is not None and self.storage != 'ros1':
+            try:
+                fast = _mcap_sources(self, conns)
+            except BagError:
+                raise
+            except Exception as err:
+                raise BagError(f'{self.path}: read error: {one_line(err)}') from None
+            if fast is not None:
+                plan = [(f, selected_chunks(chunks, chmap, start_ns, stop_ns), chmap) for f, chunks, chmap in fast]
+                if not all(chunks_in_sequence(chunks) for _f, chunks, _m in plan):
+                    plan = None
+        if plan is None:
+            groups: dict[str, tuple[str, list, list]] = {}
+            for topic, msgtype, t, raw in self.messages(wanted, start_ns, stop_ns):
+                g = groups.setdefault(topic, (msgtype, [], []))
+                g[1].append(t)
+                g[2].append(raw)
+                if len(g[2]) >= block:
+                    del groups[topic]
+                    yield topic, msgtype, np.asarray(g[1], np.int64), g[2]
+            for topic, (msgtype, ts, raws) in groups.items():
+                yield topic, msgtype, np.asarray(ts, np.int64), raws
+            return
+        try:
+            for f, chunks, chmap in plan:
+                for raw, rows in chunk_messages(self.path, f, chunks, chmap, start_ns, stop_ns):
+                    chans = rows[:, 3]
+                    present = np.unique(chans).tolist() if rows.shape[0] else []
+                    for ch in present:
+                        sel = rows if len(present) == 1 else rows[chans == ch]
+                        topic, msgtype = chmap[ch]
+                        yield topic, msgtype, sel[:, 0].copy(), [raw[a:b] for a, b in sel[:, 1:3].tolist()]
         except BagError:
             raise
         except Exception as err:

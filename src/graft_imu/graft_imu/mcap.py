@@ -1,13 +1,14 @@
 """The MCAP file format, ROS 2 profile: writing, reading by the summary's chunk index, recovery.
 
-Pure Python (rosbags only for the typestore and the QoS metadata; no rclpy).  ``graft_imu.bagio``
+Python and numpy (a numba kernel scans the records of a chunk; rosbags only for the typestore and
+the QoS metadata; no rclpy).  ``graft_imu.bagio``
 builds ROS 2 bags on it; the analyzer records into bare ``.mcap`` files with ``McapWriter``.
 
 - ``McapWriter(path)`` writes a bare ROS 2 ``.mcap`` file incrementally (``flush()`` makes
   everything written so far survive a kill); it is the project's one MCAP writer.
 - ``read_summary(path)`` reads the schemas, channels and chunk indexes of an indexed file;
   ``selected_chunks``, ``chunks_in_sequence`` and ``read_chunks`` read the messages chunk by
-  chunk in the order rosbags gives.
+  chunk in the order rosbags gives (``chunk_messages``: a chunk's messages as one array).
 - ``McapRecovery(path)`` scans a truncated file (no footer/summary, e.g. a recorder that died)
   record by record: everything up to the last complete record (also the complete records of a
   partially written uncompressed chunk).
@@ -24,10 +25,11 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
+from numba import njit
 
 __all__ = [
     'BagError', 'MCAP_MAGIC', 'MCAP_COMPRESSIONS', 'McapWriter', 'McapRecovery', 'McapSummary', 'ChunkIndex',
-    'read_summary', 'selected_chunks', 'chunks_in_sequence', 'read_chunks', 'jazzy_typestore',
+    'read_summary', 'selected_chunks', 'chunks_in_sequence', 'read_chunks', 'chunk_messages', 'jazzy_typestore',
     'rosbags_qos', 'one_line',
 ]
 
@@ -339,14 +341,51 @@ def chunks_in_sequence(chunks) -> bool:
     return all(b.message_start_time >= a.message_end_time for a, b in zip(chunks, chunks[1:]))
 
 
-def read_chunks(path, file, chunks, chmap, start, stop):
-    """``(topic, msgtype, log_time_ns, raw)`` of the messages of ``chunks`` (in sequence) of ``file`` on
-    the channels of ``chmap`` with ``start <= t < stop``, in rosbags' order (one generator: no
-    delegation per message)."""
+@njit(cache=True, nogil=True)
+def _scan_chunk(buf, wanted, has_lo, lo, has_hi, hi, out):
+    """Message records of one decompressed chunk ``buf`` (uint8) on channels with ``wanted[ch]``
+    and ``lo <= log_time < hi``: rows ``(log_time, start, end, channel)`` into ``out`` (int64, one
+    row per record at most).  Returns ``(found, status, pos, length)``: status 0 ok, 1 record cut
+    at ``pos``, 2 message record of ``length`` bytes at ``pos``, 3 last record runs ``pos`` bytes past."""
+    pos, end, n = 0, buf.shape[0], 0
+    while pos < end:
+        if pos + 9 > end:
+            return n, 1, pos, 0
+        op = buf[pos]
+        length = 0
+        for i in range(8):
+            length |= np.int64(buf[pos + 1 + i]) << (8 * i)
+        if op == 0x05:
+            if pos + 31 > end or length < 22:
+                return n, 2, pos, length
+            ch = np.int64(buf[pos + 9]) | (np.int64(buf[pos + 10]) << 8)
+            t = np.uint64(0)
+            for i in range(8):
+                t |= np.uint64(buf[pos + 15 + i]) << np.uint64(8 * i)
+            if wanted[ch] and (not has_lo or t >= lo) and (not has_hi or t < hi):
+                out[n, 0] = np.int64(t)
+                out[n, 1] = pos + 31
+                out[n, 2] = pos + 9 + length
+                out[n, 3] = ch
+                n += 1
+        pos += 9 + length
+    if pos != end:
+        return n, 3, pos - end, 0
+    return n, 0, pos, 0
+
+
+def chunk_messages(path, file, chunks, chmap, start, stop):
+    """Per chunk of ``chunks`` (in sequence) of ``file``: ``(raw, rows)`` -- the decompressed chunk
+    and an (n, 4) int64 array ``(log_time_ns, start, end, channel)`` of its messages on the channels
+    of ``chmap`` with ``start <= t < stop`` in rosbags' order (stable by log time: ties keep the
+    record order); ``raw[start:end]`` is a message's CDR."""
     from zlib import crc32
+    wanted = np.zeros(65536, np.bool_)
+    wanted[list(chmap)] = True
+    has_lo, has_hi = start is not None, stop is not None
+    lo = np.uint64(max(int(start), 0)) if has_lo else np.uint64(0)
+    hi = np.uint64(max(int(stop), 0)) if has_hi else np.uint64(0)
     with Path(file).open('rb') as bio:
-        lo = -(2 ** 63) if start is None else start
-        hi = 2 ** 64 if stop is None else stop
         for c in chunks:
             where = f'{path}: MCAP chunk at byte {c.chunk_start_offset}'
             bio.seek(c.chunk_start_offset + 9)
@@ -361,25 +400,28 @@ def read_chunks(path, file, chunks, chmap, start, stop):
                 raise BagError(f'{where}: chunk size mismatch: expected {c.uncompressed_size} bytes, got {len(raw)}')
             if crc and crc32(raw) != crc:
                 raise BagError(f'{where}: chunk checksum mismatch')
-            found = []
-            pos, end = 0, len(raw)
-            while pos < end:
-                if pos + 9 > end:
-                    raise BagError(f'{where}: record cut at chunk byte {pos}')
-                op, length = _REC(raw, pos)
-                if op == 0x05:
-                    if pos + 31 > end or length < 22:
-                        raise BagError(f'{where}: message record of {length} bytes at chunk byte {pos}')
-                    ch, _seq, t, _pub = _MSG(raw, pos + 9)
-                    if ch in chmap and lo <= t < hi:
-                        found.append((t, pos + 31, pos + 9 + length, ch))
-                pos += 9 + length
-            if pos != end:
-                raise BagError(f'{where}: last record runs {pos - end} bytes past the chunk')
-            found.sort(key=_first)          # stable: ties keep the record order, as rosbags does
-            for t, a, b, ch in found:
-                topic, msgtype = chmap[ch]
-                yield topic, msgtype, t, raw[a:b]
+            buf = np.frombuffer(raw, np.uint8)
+            out = np.empty((len(raw) // 31 + 1, 4), np.int64)
+            n, status, pos, length = _scan_chunk(buf, wanted, has_lo, lo, has_hi, hi, out)
+            if status == 1:
+                raise BagError(f'{where}: record cut at chunk byte {pos}')
+            if status == 2:
+                raise BagError(f'{where}: message record of {length} bytes at chunk byte {pos}')
+            if status == 3:
+                raise BagError(f'{where}: last record runs {pos} bytes past the chunk')
+            rows = out[:n]
+            if n > 1 and (np.diff(rows[:, 0]) < 0).any():
+                rows = rows[np.argsort(rows[:, 0], kind='stable')]
+            yield raw, rows
+
+
+def read_chunks(path, file, chunks, chmap, start, stop):
+    """``(topic, msgtype, log_time_ns, raw)`` of the messages of ``chunks`` (in sequence) of ``file`` on
+    the channels of ``chmap`` with ``start <= t < stop``, in rosbags' order (:func:`chunk_messages`)."""
+    for raw, rows in chunk_messages(path, file, chunks, chmap, start, stop):
+        for t, a, b, ch in rows.tolist():
+            topic, msgtype = chmap[ch]
+            yield topic, msgtype, t, raw[a:b]
 
 
 def _first(item):

@@ -13,7 +13,9 @@ import math
 from typing import Any
 
 from gnss_ins_ekf import contract
-from graft_imu.bagio import IMU, NAVSATFIX, ODOMETRY, BagReader
+import numpy as np
+
+from graft_imu.bagio import IMU, NAVSATFIX, ODOMETRY, BagReader, block_stamps
 
 __all__ = ['CONTRACT', 'DATUM_TOPIC', 'PARAMS', 'Plan', 'PlanError', 'parse_datum', 'plan_playback']
 
@@ -74,6 +76,7 @@ class Plan:
     backwards: list[tuple[str, int, float]]  # (topic, index, seconds back) when allowed
     truncation: str | None
     tf_static: list = dataclasses.field(default_factory=list)   # frames.StaticTransform, merged
+    stamps: dict | None = None              # keep_stamps: topic -> header stamps [ns] of the window
 
     @property
     def total(self) -> int:
@@ -185,8 +188,23 @@ def _resolve_roles(reader: BagReader, p: dict, notes: list[str]) -> dict[str, st
     return roles
 
 
-def plan_playback(reader: BagReader, p: dict) -> Plan:
-    """Check the input and decide what to publish.  Raises PlanError/BagError (one line)."""
+def _valid_fix(reader, msgtype, ts, raws):
+    """(lat, lon, h, log time) of the first valid fix of a block of NavSatFix messages, else None."""
+    for t, raw in zip(ts.tolist(), raws):
+        m = reader.decode(msgtype, raw)
+        if (m.status.status >= 0 and all(math.isfinite(x) for x in (m.latitude, m.longitude, m.altitude))
+                and abs(m.latitude) <= 90 and abs(m.longitude) <= 180):
+            return (m.latitude, m.longitude, m.altitude, t)
+    return None
+
+
+def plan_playback(reader: BagReader, p: dict, scan: bool = True, keep_stamps: bool = False) -> Plan:
+    """Check the input and decide what to publish.  Raises PlanError/BagError (one line).
+
+    ``scan=False`` (a reader that checks the messages as it takes them, relacc-solve): no pre-pass
+    over the window; ``counts`` are the bag's whole-topic counts, ``first_ns``/``last_ns`` the bag's,
+    no stamp check; the datum as with the pre-pass (the first valid fix: read up to it only).
+    ``keep_stamps``: ``stamps`` = the header stamps of the pre-pass per topic (types with a Header)."""
     full = {k: v[0] for k, v in PARAMS.items()}
     full.update(p)
     p = full
@@ -227,29 +245,43 @@ def plan_playback(reader: BagReader, p: dict) -> Plan:
     first_fix = None
     first_ns = last_ns = None
     gnss = roles['gnss']
-    for topic, msgtype, t, raw in reader.messages(mapped, start_ns, stop_ns):
-        if first_ns is None:
-            first_ns = t
-        last_ns = t
-        k = counts[topic]
-        counts[topic] = k + 1
+    kept: dict = {}
+    blocks = reader.message_blocks(mapped, start_ns, stop_ns) if scan else ()
+    for topic, msgtype, ts, raws in blocks:
+        n = len(raws)
+        first_ns = int(ts[0]) if first_ns is None else min(first_ns, int(ts[0]))
+        last_ns = int(ts[-1]) if last_ns is None else max(last_ns, int(ts[-1]))
+        k0 = counts[topic]
+        counts[topic] = k0 + n
         st = stampers[topic]
         if st is not None:
-            s = st(raw)
+            s = block_stamps(raws, st)
+            if keep_stamps:
+                kept.setdefault(topic, []).append(s)
             prev = last[topic]
-            if prev is not None and s < prev:
+            drop = np.flatnonzero(np.diff(s) < 0) + 1
+            if prev is not None and s[0] < prev:
+                drop = np.r_[0, drop]
+            for k in drop.tolist():
+                before = int(s[k - 1]) if k else prev
+                now = int(s[k])
                 if not p['allow_backwards']:
                     raise PlanError(
-                        f'{reader.path}: topic {topic}: header stamp goes backwards at index {k} '
-                        f'(log time {t} ns): {s} ns < previous {prev} ns (by {(prev - s) * 1e-9:.9f} s); '
+                        f'{reader.path}: topic {topic}: header stamp goes backwards at index {k0 + k} '
+                        f'(log time {int(ts[k])} ns): {now} ns < previous {before} ns (by {(before - now) * 1e-9:.9f} s); '
                         'set allow_backwards:=true to replay anyway')
-                backwards.append((topic, k, (prev - s) * 1e-9))
-            last[topic] = s
+                backwards.append((topic, k0 + k, (before - now) * 1e-9))
+            last[topic] = int(s[-1])
         if topic == gnss and first_fix is None and datum is None:
-            m = reader.decode(msgtype, raw)
-            if (m.status.status >= 0 and all(math.isfinite(x) for x in (m.latitude, m.longitude, m.altitude))
-                    and abs(m.latitude) <= 90 and abs(m.longitude) <= 180):
-                first_fix = (m.latitude, m.longitude, m.altitude, t)
+            first_fix = _valid_fix(reader, msgtype, ts, raws)
+    if not scan:
+        counts = {t: reader.topics[t].count for t in mapped}
+        first_ns, last_ns = reader.start_ns, reader.end_ns
+        if gnss and datum is None and not (p['datum_topic'] in reader.topics) and not roles['reference']:
+            for _topic, msgtype, ts, raws in reader.message_blocks([gnss], start_ns, stop_ns):
+                first_fix = _valid_fix(reader, msgtype, ts, raws)
+                if first_fix is not None:
+                    break
     imu = roles['imu']
     if not counts[imu]:
         raise PlanError(f'{reader.path}: topic {imu}: no IMU messages in the window '
@@ -288,4 +320,5 @@ def plan_playback(reader: BagReader, p: dict) -> Plan:
     return Plan(str(reader.path), roles, {t: reader.topics[t].msgtype for t in mapped}, start_ns,
                 stop_ns, counts, first_ns, last_ns, tuple(float(x) for x in datum), source, datum_raw,
                 skipped, notes, backwards,
-                reader.truncation.describe() if reader.truncation is not None else None, tf_static)
+                reader.truncation.describe() if reader.truncation is not None else None, tf_static,
+                {t: np.concatenate(v) for t, v in kept.items()} if keep_stamps else None)

@@ -365,3 +365,48 @@ def test_digests_are_content_not_identity(small):
     _path, written = small['mcap']
     digests = {hashlib.sha256(raw).digest() for _t, _ts, raw in written}
     assert len(digests) == len(written)
+
+
+# ------------------------------------------------------------------------------------ blocks
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_message_blocks_are_the_messages_per_topic(small, storage, tmp_path):
+    """``message_blocks`` gives each topic's messages of ``messages`` in order (the compiled chunk
+    scan for MCAP, grouped messages for sqlite3), with a window; ``block_stamps`` their header stamps."""
+    path, _written = small[storage]
+    with BagReader(path) as r:
+        for window in ((None, None), (T0 + 123_000_000, T0 + 2_345_000_000)):
+            want = {}
+            for topic, _m, t, raw in r.messages(None, *window):
+                want.setdefault(topic, []).append((t, bytes(raw)))
+            got = {}
+            for topic, msgtype, ts, raws in r.message_blocks(list(r.topics), *window, block=700):
+                assert ts.dtype == np.int64 and len(ts) == len(raws) > 0
+                got.setdefault(topic, []).extend(zip(ts.tolist(), map(bytes, raws)))
+                st = bagio.block_stamps(raws, r.stamp_reader(msgtype))
+                assert st.tolist() == [r.stamp_reader(msgtype)(x) for x in raws]
+            assert got == want
+        with pytest.raises(BagError, match=r'no topic /c in the bag'):
+            list(r.message_blocks(['/c']))
+
+
+def test_block_stamps_mixed_sizes_and_big_endian():
+    """Messages of different sizes (frame ids) or big endian: message by message, same values."""
+    le = [bytes([0, 1, 0, 0]) + struct.pack('<iI', 5, 7) + b'\0' * 8, bytes([0, 1, 0, 0]) + struct.pack('<iI', 6, 9) + b'\0' * 12]
+    be = [bytes([0, 0, 0, 0]) + struct.pack('>iI', 5, 7) + b'\0' * 8] * 2
+    rd = bagio.stamp_reader(bagio.jazzy_typestore(), IMU)
+    assert bagio.block_stamps(le, rd).tolist() == [5_000_000_007, 6_000_000_009]
+    assert bagio.block_stamps(be, rd).tolist() == [5_000_000_007] * 2
+
+
+def test_chunk_scan_errors_name_the_chunk(tmp_path):
+    """A chunk whose records run past its end: the compiled scan raises the reader's one-line error."""
+    from graft_imu import mcap
+    buf = np.frombuffer(bytes([0x05]) + struct.pack('<Q', 40) + b'\0' * 10, np.uint8)
+    out = np.empty((4, 4), np.int64)
+    wanted = np.ones(65536, np.bool_)
+    n, status, pos, length = mcap._scan_chunk(buf, wanted, False, np.uint64(0), False, np.uint64(0), out)
+    assert (n, status) == (0, 2) and length == 40
+    buf = np.frombuffer(bytes([0x07]) + struct.pack('<Q', 40) + b'\0' * 10, np.uint8)
+    n, status, pos, _ = mcap._scan_chunk(buf, wanted, False, np.uint64(0), False, np.uint64(0), out)
+    assert status == 3 and pos == 30

@@ -86,15 +86,17 @@ def read_bag(bag, player_cfg, playback=None, with_reference=False):
     from graft_imu.bagio import BagReader
     pl = playback or plan(bag, player_cfg)
     imu_t, gnss_t, ref_t = pl.roles['imu'], pl.roles['gnss'], pl.roles['reference']
-    raws, fixes, refs = [], [], []       # refs: (stamps, values) per chunk of the reference
+    imus, fixes, refs = [], [], []       # imus: decoded blocks; refs: (stamps, values) per block of the reference
     ref_raws = [] if with_reference else None
     gnss_frame = ''
+    imu_fields = ('angular_velocity', 'linear_acceleration', 'orientation', 'orientation_covariance')
     with BagReader(bag) as reader:
-        for topic, msgtype, _t, raw in reader.messages([t for t in (imu_t, gnss_t) if t], pl.start_ns,
-                                                       pl.stop_ns):
+        for topic, msgtype, _t, raws in reader.message_blocks([t for t in (imu_t, gnss_t) if t], pl.start_ns,
+                                                              pl.stop_ns):
             if topic == imu_t:
-                raws.append(raw)
-            else:
+                imus.append(wire.decode_batch(raws, IMU, imu_fields))   # the doubles GraftCore reads
+                continue
+            for raw in raws:
                 m = reader.decode(msgtype, raw)
                 gnss_frame = gnss_frame if fixes else m.header.frame_id
                 fixes.append((int(m.header.stamp.sec) * NS + int(m.header.stamp.nanosec),
@@ -102,25 +104,22 @@ def read_bag(bag, player_cfg, playback=None, with_reference=False):
                               tuple(float(x) for x in m.position_covariance),
                               int(m.position_covariance_type), int(m.status.status)))
         if ref_t:
-            chunk = []
-            for _topic, _mt, _t, raw in reader.messages([ref_t], pl.start_ns, pl.stop_ns):
-                chunk.append(raw)
-                if ref_raws is not None:
-                    ref_raws.append(bytes(raw))
-                if len(chunk) == 4096 or not with_reference:
-                    refs.append(_odometry_values(chunk))
-                    chunk = []
-                    if not with_reference:
-                        break
-            if chunk:
-                refs.append(_odometry_values(chunk))
+            for _topic, _mt, _t, raws in reader.message_blocks([ref_t], pl.start_ns, pl.stop_ns):
+                if ref_raws is None:
+                    refs.append(_odometry_values(raws[:1]))
+                    break
+                ref_raws.extend(bytes(r) for r in raws)
+                refs.append(_odometry_values(raws))
     ref_ns, ref_vals = (np.concatenate([x[0] for x in refs]), np.concatenate([x[1] for x in refs])) \
         if refs else (None, None)
-    imu = wire.decode_batch(raws, IMU, ('angular_velocity', 'linear_acceleration', 'orientation',
-                                        'orientation_covariance'))   # the doubles GraftCore reads
+    if imus:
+        imu = {k: np.concatenate([b[k] for b in imus]) for k in ('stamp_ns',) + imu_fields}
+        frame_id = imus[0]['frame_id'][0]
+    else:
+        imu = wire.decode_batch([], IMU, imu_fields)
+        frame_id = 'imu_link'
     block = (imu['stamp_ns'], imu['angular_velocity'], imu['linear_acceleration'], imu['orientation'],
              imu['orientation_covariance'][:, 0])
-    frame_id = imu['frame_id'][0] if raws else 'imu_link'
     return BagData(str(bag), *block, frame_id, fixes, ref_ns, ref_vals,
                    tuple(float(x) for x in pl.datum), pl.datum_source, ref_raws,
                    pl.datum_raw if pl.datum_raw is not None else datum_message(pl.datum, pl.first_ns or 0),
@@ -372,6 +371,17 @@ def cached_bag(bag, player_cfg, with_reference, playback=None):
             _BAGS.pop(next(iter(_BAGS)))
     _BAGS[key] = data
     return data
+
+
+def decoded_bag(bag, player_cfg, playback=None):
+    """The IMU and GNSS data of the bag: a copy this process decoded already (either reference
+    setting), else :func:`read_bag` (without the reference, not cached)."""
+    import json
+    pre = (str(Path(bag).resolve()), json.dumps(player_cfg, sort_keys=True, default=str))
+    for key, data in _BAGS.items():
+        if key[:2] == pre:
+            return data
+    return read_bag(bag, player_cfg, playback)
 
 
 def public_facts(facts):
