@@ -41,6 +41,8 @@ stamp.  Malformed arguments (wrong shapes, non-positive rates) raise ``ValueErro
 import dataclasses
 import logging
 import math
+import os
+from pathlib import Path
 
 import numpy as np
 from numba import njit
@@ -56,7 +58,7 @@ from .ekf_math import (E_PM, E_SAMPLE, E_SENS, E_SLOT, E_T, G_NIS, G_RDIAG, G_ST
                        gap_pos_var_inside, gate_reset_factor, gnss_innovation, gnss_update, inflate_nav,
                        pack_sym, phi_to_record, process_noise, propagate_cov)
 from .imu_model import ImuModel
-from .smoother import rts_backward, smooth_samples
+from .smoother import rts_backward, rts_start, rts_steps, smooth_range, smooth_samples
 
 log = logging.getLogger(__name__)
 __all__ = ['EkfConfig', 'BadInputConfig', 'InitialState', 'GnssInsEkf', 'Solution', 'GnssLog', 'run',
@@ -305,7 +307,7 @@ def _bridge_gap(x, sens, p, phi, fs, cnt, cfg, ti, t_before, dt, dthc, dvc, samp
     fs[_F_GAPTAU] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _forward_kernel(x, sens, p, phi, fs, cnt, cfg, gaps, t, dth, dvl, i0, gq, ght,
                     out, ep, up, gl, fills, bases):
     """Process IMU samples ``i0..`` of the chunk until done or an output block is full.
@@ -624,6 +626,87 @@ class _Blocks:
         return out
 
 
+#: block sizes of a filter with ``spill_dir``: forward rows and epoch records per write
+SPILL_ROWS, SPILL_EPOCHS = 16384, 512
+
+
+class SpilledSolution:
+    """The forward solution of a filter made with ``spill_dir``: ``len`` samples whose rows (the
+    :class:`Solution` rows plus the compensated increments, ``W_OUT`` columns) are in its spill
+    file until :meth:`GnssInsEkf.smooth_to`; ``counts``, ``gnss`` as a :class:`Solution`'s."""
+
+    def __init__(self, f):
+        self._f = f
+        self.counts = f.counts
+        self.n = f._out.n
+
+    def __len__(self):
+        return self.n
+
+    def rows(self, a, b):
+        """Forward rows of samples ``a .. b - 1``."""
+        return self._f._out.read(a, b)
+
+
+@dataclasses.dataclass
+class EpochEstimates:
+    """Sensor estimates at every covariance epoch (K): ``t``, forward ``sensors`` (K, 12) b_g
+    [rad/s], b_a [m/s^2], s_g, s_a [-] and their 1-sigma ``sensors_std``, the smoothed ones
+    ``smoothed``, ``smoothed_std``; ``not_pd``: epochs the smoother could not use."""
+    t: np.ndarray
+    sensors: np.ndarray
+    sensors_std: np.ndarray
+    smoothed: np.ndarray
+    smoothed_std: np.ndarray
+    not_pd: int
+
+
+class _SpillBlocks(_Blocks):
+    """Rows written by the kernel into one reused block; every full block is appended to a file
+    (``spill_dir`` of :class:`GnssInsEkf`: memory independent of the input's length)."""
+
+    def __init__(self, width, rows, path):
+        super().__init__(width, rows)
+        self.path = Path(path)
+        self.file = open(self.path, 'w+b')
+        self.n = 0
+        self.last = None                 # the latest row written to the file
+
+    def roll(self, filled, rows):
+        if filled:
+            self.cur[:filled].tofile(self.file)
+            self.n += filled
+            self.last = self.cur[filled - 1].copy()
+        if max(int(rows), 1) > self.cur.shape[0]:
+            self.cur = np.empty((max(int(rows), 1), self.width))
+
+    def total(self, filled):
+        return self.n + filled
+
+    def close(self, filled):
+        """Write the rows still in the block; the file then holds all ``n`` rows."""
+        self.roll(filled, 1)
+        self.cur = np.empty((1, self.width))
+        self.file.flush()
+
+    def read(self, a, b):
+        """Rows ``a .. b - 1`` (a new array)."""
+        a, b = int(a), int(b)
+        out = np.empty((max(b - a, 0), self.width))
+        if b > a:
+            got = os.preadv(self.file.fileno(), [memoryview(out).cast('B')], a * self.width * 8)
+            if got != out.nbytes:
+                raise OSError(f'{self.path}: short read ({got} of {out.nbytes} bytes at row {a})')
+        return out
+
+    def consolidate(self, filled):
+        raise RuntimeError('GnssInsEkf: the rows are in a spill file (spill_dir); read them with rows()')
+
+    def discard(self):
+        self.file.close()
+        self.path.unlink(missing_ok=True)
+
+
 class Solution:
     """A navigation solution at every processed IMU sample (forward filter or smoother).
 
@@ -679,7 +762,7 @@ class GnssInsEkf:
     """
 
     def __init__(self, imu, init, config=EkfConfig(), expected_samples=65536, expected_duration=None,
-                 bad_input=BadInputConfig()):
+                 bad_input=BadInputConfig(), spill_dir=None):
         if not isinstance(imu, ImuModel):
             raise ValueError(f'GnssInsEkf: imu must be an ImuModel, got {type(imu).__name__}')
         if not isinstance(bad_input, BadInputConfig):
@@ -734,6 +817,12 @@ class GnssInsEkf:
         dur = 327.0 if expected_duration is None else float(expected_duration)
         self._rows = (int(expected_samples) + 1, int(dur * config.cov_rate + dur) + 8, int(dur) + 8, int(dur) + 8)
         self._out, self._ep, self._up, self._gl = (_Blocks(w, r) for w, r in zip((W_OUT, W_EP, W_UP, W_GL), self._rows))
+        self._spill = spill_dir is not None
+        if self._spill:         # the per-sample rows and the epoch records go to files, block by block
+            d = Path(spill_dir)
+            self._rows = (SPILL_ROWS, SPILL_EPOCHS) + self._rows[2:]
+            self._out = _SpillBlocks(W_OUT, SPILL_ROWS, d / f'forward-rows-{os.getpid()}-{id(self)}.f64')
+            self._ep = _SpillBlocks(W_EP, SPILL_EPOCHS, d / f'epochs-{os.getpid()}-{id(self)}.f64')
         self._gq = np.zeros((64, _GQ_W))
         self._ght = np.zeros(2, dtype=np.int64)
         self._gcnt = {'gnss_received': 0, 'gnss_nonfinite': 0, 'gnss_cov_fallback': 0,
@@ -898,6 +987,11 @@ class GnssInsEkf:
         if n < 0 or n > self.n_processed:
             raise ValueError(f'last_rows: {n} rows asked, {self.n_processed} processed')
         filled = int(self._fills[0])
+        if self._spill:
+            if n <= filled:
+                return self._out.cur[filled - n:filled].copy()
+            m = self._out.n
+            return np.concatenate([self._out.read(m - (n - filled), m), self._out.cur[:filled]])
         parts, need = [self._out.cur[max(filled - n, 0):filled]], n - min(n, filled)
         for b in reversed(self._out.done):
             if need <= 0:
@@ -914,7 +1008,7 @@ class GnssInsEkf:
         if self._fills[0] > 0:
             r = self._out.cur[self._fills[0] - 1]
         else:
-            r = self._out.done[-1][-1]
+            r = self._out.last if self._spill else self._out.done[-1][-1]
         return dict(t=r[O_T], lat=r[O_NAV], lon=r[O_NAV + 1], h=r[O_NAV + 2], v_ned=r[O_NAV + 3:O_NAV + 6].copy(),
                     q_nb=r[O_NAV + 6:O_NAV + 10].copy(), std=r[O_STD:O_STD + 9].copy())
 
@@ -958,10 +1052,19 @@ class GnssInsEkf:
         pending = int(self._ght[1] - self._ght[0])
         self._gcnt['gnss_after_end'] += pending
         self._ght[0] = self._ght[1]
-        self.out = self._out.consolidate(int(self._fills[0]))
-        self.ep = self._ep.consolidate(int(self._fills[1]))
         self.up = self._up.consolidate(int(self._fills[2]))
         self.gl = self._gl.consolidate(int(self._fills[3]))
+        if self._spill:
+            self._out.close(int(self._fills[0]))
+            self._ep.close(int(self._fills[1]))
+            self.out = self.ep = None
+            self._finished = SpilledSolution(self)
+            self._finished.gnss = GnssLog(self.gl)
+            if pending:
+                self._warn_once('gnss_end', f'{pending} GNSS fix(es) after the last IMU sample: not used')
+            return self._finished
+        self.out = self._out.consolidate(int(self._fills[0]))
+        self.ep = self._ep.consolidate(int(self._fills[1]))
         sens_std = np.sqrt(np.maximum(self._epoch_pplus_diag()[:, 9:], 0.0))
         self._finished = Solution(self.out, self.ep[:, E_T], self.ep[:, E_SENS:E_SENS + 12], sens_std,
                                   self.counts)
@@ -1011,6 +1114,8 @@ class GnssInsEkf:
         without it the ``std`` columns repeat the forward ones.  ``e_post`` (K, 21): the smoothed
         error of the forward solution after each epoch's feedback."""
         self.finish()
+        if self._spill:
+            raise RuntimeError('GnssInsEkf: the rows are in a spill file (spill_dir): use smooth_to()')
         if self._smoothed is not None and (self._smoothed_cov or not with_cov):
             return self._smoothed
         k = self.ep.shape[0]
@@ -1030,6 +1135,75 @@ class GnssInsEkf:
         self._smoothed = res
         self._smoothed_cov = with_cov
         return res
+
+
+    def discard_spill(self):
+        """Remove the spill files (a filter made with ``spill_dir`` that is given up)."""
+        if self._spill:
+            self._out.discard()
+            self._ep.discard()
+
+    def smooth_to(self, sink, with_cov=True, workers=1, piece=SPILL_EPOCHS):
+        """The RTS smoother of a filter made with ``spill_dir``, piece by piece: the backward pass
+        reads the epoch records from the spill file backwards, then each piece of ``piece`` epochs
+        (``workers`` threads; the compiled kernels release the GIL) is smoothed from its forward
+        rows and handed to ``sink(j0, forward_rows (n, W_OUT), smoothed_rows (n, 20))`` (rows of
+        samples ``j0 ..``; ``sink`` must accept pieces in any order from any thread).  The numbers
+        are :meth:`smooth`'s.  Returns :class:`EpochEstimates` (the sensor estimates at every epoch,
+        forward and smoothed); the spill files are removed."""
+        if not self._spill:
+            raise RuntimeError('GnssInsEkf: smooth_to needs spill_dir; use smooth()')
+        self.finish()
+        ep, up = self._ep, self.up
+        k, n = ep.n, self._out.n
+        e_post, s_pre = np.zeros((k, 21)), np.zeros((k, 21))
+        ps_diag = np.zeros((k, 21)) if with_cov else np.zeros((1, 21))
+        cols = np.empty((k, 2 + 12 + 12))         # t, sample, sensors, their forward sigma
+        idx = _diag_index()
+        bad, hi, ps = 0, k, np.empty((21, 21))
+        while hi > 0:
+            lo = max(hi - piece, 0)
+            rec = ep.read(lo, min(hi + 1, k))
+            if hi == k:
+                rts_start(rec, lo, up, with_cov, e_post, s_pre, ps_diag, ps)
+                bad += rts_steps(rec, lo, up, with_cov, e_post, s_pre, ps_diag, ps, k - 2, lo)
+            else:
+                bad += rts_steps(rec, lo, up, with_cov, e_post, s_pre, ps_diag, ps, hi - 1, lo)
+            r = rec[:hi - lo]
+            d = r[:, E_PM + idx[9:]].copy()
+            slot = r[:, E_SLOT].astype(np.int64)
+            has = slot >= 0
+            d[has] = up[slot[has]][:, U_PP + idx[9:]]
+            cols[lo:hi] = np.concatenate([r[:, [E_T, E_SAMPLE]], r[:, E_SENS:E_SENS + 12],
+                                          np.sqrt(np.maximum(d, 0.0))], axis=1)
+            hi = lo
+        if bad:
+            log.warning('smoother: %d epoch(s) with a non positive definite P-; not smoothed there', bad)
+        starts = cols[:, 1].astype(np.int64)
+
+        def one(k0):
+            k1 = min(k0 + piece, k)
+            rec = ep.read(k0, min(k1 + 1, k))
+            j0, j1 = int(starts[k0]), (int(starts[k1]) if k1 < k else n)
+            rows = self._out.read(j0, j1)
+            sm = np.empty((j1 - j0, 20))
+            smooth_range(rec, k0, k, e_post, s_pre, ps_diag, with_cov, rows, j0, n, self._inv_tau, sm, k0, k1)
+            sink(j0, rows, sm)
+
+        pieces = range(0, k, piece)
+        if workers > 1 and len(pieces) > 1:
+            from concurrent.futures import ThreadPoolExecutor
+            with ThreadPoolExecutor(workers) as pool:
+                for _ in pool.map(one, pieces):
+                    pass
+        else:
+            for k0 in pieces:
+                one(k0)
+        sens_sm = cols[:, 2:14] + e_post[:, 9:21]
+        std_sm = np.sqrt(np.maximum(ps_diag[:, 9:21], 0.0)) if with_cov else cols[:, 14:26]
+        self._out.discard()
+        ep.discard()
+        return EpochEstimates(cols[:, 0], cols[:, 2:14], cols[:, 14:26], sens_sm, std_sm, bad)
 
 
 _DIAG_IDX = None

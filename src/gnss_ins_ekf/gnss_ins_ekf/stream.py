@@ -126,8 +126,9 @@ class EkfStream:
 
     def __init__(self, imu_model: ImuModel, config: EkfConfig, initialiser: Initialiser | None,
                  live=False, max_gnss_latency=0.5, datum_fallback=None, log=None, bad_input=None,
-                 gnss_decisions=None, lever_arm_source='parameter'):
+                 gnss_decisions=None, lever_arm_source='parameter', spill_dir=None):
         self.imu_model = imu_model
+        self.spill_dir = spill_dir       # GnssInsEkf spill_dir: rows on disk (relacc-solve)
         # {fix stamp ns: True (use, no gate) | False (reject)}: another filter's decisions on the same
         # fixes (``gnss_decisions()`` of the experiment's clean chain); a fix not in it is gated here
         self.shared_decisions = dict(gnss_decisions or {})
@@ -421,7 +422,7 @@ class EkfStream:
             self.init_t_ns = ns
         self.init_ns = ns
         self.init_state = st
-        self.filter = GnssInsEkf(self.imu_model, st, self.config, bad_input=self.bad_input)
+        self.filter = GnssInsEkf(self.imu_model, st, self.config, bad_input=self.bad_input, spill_dir=self.spill_dir)
         self.fixes_seen = []
         if not self.lever_pending:
             for fx in self.fixes_pending:
