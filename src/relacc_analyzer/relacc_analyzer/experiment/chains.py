@@ -83,7 +83,7 @@ def plan_chains(cfg):
     return chains
 
 
-def plan(bag, player_cfg):
+def plan(bag, player_cfg, keep_stamps=False):
     """``graft_imu.playback.plan_playback`` of the bag with the experiment's player settings."""
     from graft_imu.bagio import BagReader
     from graft_imu.playback import plan_playback
@@ -91,7 +91,7 @@ def plan(bag, player_cfg):
                                                         'reference_topic')}
     p['bag'] = str(bag)
     with BagReader(bag) as reader:
-        return plan_playback(reader, p)
+        return plan_playback(reader, p, keep_stamps=keep_stamps)
 
 
 def bag_facts(bag, player_cfg):
@@ -101,21 +101,17 @@ def bag_facts(bag, player_cfg):
     is wrong with the bag but does not stop a run (``_data_quality``: ``[{kind, detail}]``, e.g.
     ``truncated``)."""
     import numpy as np
-    from graft_imu.bagio import BagError, BagReader
+    from graft_imu.bagio import BagError
     from graft_imu.playback import PlanError
     try:
-        pl = plan(bag, player_cfg)
+        pl = plan(bag, player_cfg, keep_stamps=True)
     except (BagError, PlanError) as exc:
         raise ExperimentError(str(exc)) from None
     imu = pl.roles['imu']
     n_imu = pl.counts[imu]
-
-    def stamps(reader, topic):
-        st = reader.stamp_reader(reader.topics[topic].msgtype)
-        return [st(raw) for _t, _m, _ts, raw in reader.messages([topic], pl.start_ns, pl.stop_ns)]
-    with BagReader(bag) as reader:
-        imu_ns = np.asarray(stamps(reader, imu), dtype=np.int64)
-        fix_ns = stamps(reader, pl.roles['gnss']) if pl.roles['gnss'] else []
+    imu_ns = pl.stamps.get(imu, np.zeros(0, np.int64))      # the pre-pass's header stamps
+    fix_ns = pl.stamps.get(pl.roles['gnss'], np.zeros(0, np.int64)).tolist() if pl.roles['gnss'] else []
+    pl.stamps = None
     quality = [{'kind': 'truncated', 'detail': pl.truncation}] if pl.truncation else []
     span = (pl.last_ns - pl.first_ns) / 1e9 if pl.first_ns is not None else 0.0
     return {'bag': str(bag), '_plan': pl, '_fix_ns': fix_ns, '_imu_ns': imu_ns, '_data_quality': quality,

@@ -48,7 +48,7 @@ def data_quality(out, cfg, facts, records):
     """The data-quality findings (:mod:`.quality`): at the top of report.md, warnings on the console."""
     from .. import batch as B
     from . import quality
-    findings = quality.assess(out, cfg, facts, records, B.read_bag(facts['bag'], cfg['player'], facts.get('_plan')))
+    findings = quality.assess(out, cfg, facts, records, B.decoded_bag(facts['bag'], cfg['player'], facts.get('_plan')))
     quality.insert_into_report(out, quality.markdown(findings, records))
     for f in findings:
         if f['severity'] == 'warning':
