@@ -28,6 +28,7 @@ setup(
             'relacc-experiment = relacc_analyzer.experiment.cli:main',
             'relacc-sweep = relacc_analyzer.sweep.cli:main',
             'relacc-select = relacc_analyzer.selection.cli:main',
+            'relacc-solve = relacc_analyzer.solve:main',
             'live_monitor_node = relacc_analyzer.live_monitor_node:main'
         ],
     },
