@@ -30,6 +30,7 @@ $(BUILD_STAMP): $(VENV_STAMP) $(PKG_FILES)
 	@echo "[setup] colcon build"
 	@. $(VENV)/bin/activate && colcon --log-base log build --symlink-install --base-paths src \
 	    --event-handlers console_cohesion- summary- status- 2>&1 | tail -n 3
+	@$(ENV) python scripts/warm_caches.py
 	@touch $@
 
 build: $(BUILD_STAMP)
