@@ -314,6 +314,37 @@ class _Samples:
         return ne.Trajectory(st, v[:, 0:3], v[:, 3:7], v[:, 7:10], name=name)
 
 
+class _Prepared:
+    """``nav_errors.prepare_reference`` of the reference samples, row by row in arrival order,
+    extended as samples arrive (each row prepared once, for every batch of errors and the final
+    analysis; the numbers do not depend on how the rows are split)."""
+
+    def __init__(self):
+        self.c = np.empty((1024, 3, 3))
+        self.euler = np.empty((1024, 3))
+        self.v_ned = np.empty((1024, 3))
+        self.n = 0
+        self.datum = None
+
+    def update(self, samples: _Samples, topic, datum, orientation_frame) -> None:
+        """Prepare the rows ``n .. samples.n`` (all of them again for another datum)."""
+        if datum != self.datum:
+            self.n, self.datum = 0, datum
+        if self.n == samples.n:
+            return
+        while samples.n > self.c.shape[0]:
+            self.c = np.concatenate([self.c, np.empty_like(self.c)])
+            self.euler = np.concatenate([self.euler, np.empty_like(self.euler)])
+            self.v_ned = np.concatenate([self.v_ned, np.empty_like(self.v_ned)])
+        a, b = self.n, samples.n
+        c, e, v = ne.prepare_reference(samples.trajectory(topic, np.arange(a, b)), datum, orientation_frame)
+        self.c[a:b], self.euler[a:b], self.v_ned[a:b] = c, e, v
+        self.n = b
+
+    def rows(self, rows):
+        return self.c[rows], self.euler[rows], self.v_ned[rows]
+
+
 class _Topic:
     """One input topic: accepted samples, stamps seen, counts."""
 
@@ -324,6 +355,7 @@ class _Topic:
         self.received = 0
         self.rejected: dict[str, int] = {}
         self.recorded = 0
+        self.prepared = _Prepared()            # the reference topic's rows as nav_errors prepares them
 
     @property
     def processed(self):
@@ -351,7 +383,8 @@ class _Run:
         self.mcap_path = run_dir / f'{name}.mcap'
         self.rec: McapWriter | None = None
         self.waiting: dict[int, int] = {}          # stamp -> solution row without reference yet
-        self.pairs: list[tuple[int, int]] = []     # (solution row, reference row) to compute
+        self.pairs_sol: list[int] = []             # solution rows of the pairs to compute, oldest first,
+        self.pairs_ref: list[int] = []             # and their reference rows
         self.errors_written = 0
         self.datum_written = False
         self.first_log: int | None = None          # log time of the first recorded message
@@ -525,7 +558,8 @@ class AnalyzerCore:
         for r in self.runs:
             k = r.waiting.pop(stamp, None)
             if k is not None:
-                r.pairs.append((k, row))
+                r.pairs_sol.append(k)
+                r.pairs_ref.append(row)
 
     def on_solution(self, index: int, raw) -> None:
         r = self.runs[index]
@@ -541,7 +575,8 @@ class AnalyzerCore:
         if j is None:
             r.waiting[stamp] = k
         else:
-            r.pairs.append((k, j))
+            r.pairs_sol.append(k)
+            r.pairs_ref.append(j)
 
     def on_solutions(self, index: int, raws) -> None:
         """``on_solution(index, raw)`` for each of ``raws`` in order, with the same counts, samples,
@@ -558,7 +593,7 @@ class AnalyzerCore:
             st = stamps.tolist()
             if ((self.cfg['frame_id'] and frame_id != self.cfg['frame_id'])
                     or not np.isfinite(vals).all() or not ((q * q).sum(axis=1) >= 1e-12).all()
-                    or len(set(st)) != len(st) or any(x in t.seen for x in st)):
+                    or len(set(st)) != len(st) or not t.seen.keys().isdisjoint(st)):
                 dec = None
         if dec is None:
             for raw in raws:
@@ -574,13 +609,17 @@ class AnalyzerCore:
             t.recorded += n
         if self.reference is None:
             return
-        seen = self.reference.seen
-        for k, x in enumerate(st, k0):
-            j = seen.get(x)
+        js = list(map(self.reference.seen.get, st))
+        if None not in js:                  # every stamp has its reference sample: the usual case
+            r.pairs_sol.extend(range(k0, k0 + n))
+            r.pairs_ref.extend(js)
+            return
+        for k, x, j in zip(range(k0, k0 + n), st, js):
             if j is None:
                 r.waiting[x] = k
             else:
-                r.pairs.append((k, j))
+                r.pairs_sol.append(k)
+                r.pairs_ref.append(j)
 
     def on_datum(self, raw) -> None:
         """A /datum NavSatFix (raw CDR).  The first valid one is used; a different later one is
@@ -620,7 +659,7 @@ class AnalyzerCore:
 
     # -- processing
     def pending(self) -> int:
-        return sum(len(r.pairs) for r in self.runs)
+        return sum(len(r.pairs_sol) for r in self.runs)
 
     def compute_pending(self, max_pairs: int | None = None) -> int:
         """Compute the errors of the queued pairs (at most ``max_pairs`` per run, oldest first) and
@@ -631,28 +670,40 @@ class AnalyzerCore:
         if datum is None or self.reference is None or self.datum_conflict:
             if not self.record or self.datum_conflict:
                 for r in self.runs:
-                    r.pairs.clear()
+                    r.pairs_sol.clear()
+                    r.pairs_ref.clear()
             return 0
         if not self.record:                 # the errors are only for the recording
             for r in self.runs:
-                r.pairs.clear()
+                r.pairs_sol.clear()
+                r.pairs_ref.clear()
             return 0
         n = 0
+        frame = self.cfg['orientation_frame']
+        ref_t = self.reference
         for r in self.runs:
-            if not r.pairs:
+            if not r.pairs_sol:
                 continue
-            take = len(r.pairs) if max_pairs is None else min(int(max_pairs), len(r.pairs))
-            pairs = np.asarray(r.pairs[:take], dtype=np.int64)
-            del r.pairs[:take]
-            sol = r.t.samples.trajectory(r.t.topic, pairs[:, 0])
-            ref = self.reference.samples.trajectory(self.reference.topic, pairs[:, 1])
-            err = ne.compute_errors(sol, ref, datum, 0, self.cfg['orientation_frame'])
+            take = len(r.pairs_sol) if max_pairs is None else min(int(max_pairs), len(r.pairs_sol))
+            k = np.array(r.pairs_sol[:take], dtype=np.int64)
+            j = np.array(r.pairs_ref[:take], dtype=np.int64)
+            del r.pairs_sol[:take], r.pairs_ref[:take]
+            # nav_errors.compute_errors of these pairs: in stamp order (a stamp is accepted once per
+            # topic, a pair matches equal stamps), the reference rows prepared once (_Prepared)
+            stamps = r.t.samples.stamp[k]
+            if not np.all(np.diff(stamps) > 0):
+                order = np.argsort(stamps, kind='stable')
+                k, j = k[order], j[order]
+            sol = r.t.samples.trajectory(r.t.topic, k)
+            ref = ref_t.samples.trajectory(ref_t.topic, j)
+            ref_t.prepared.update(ref_t.samples, ref_t.topic, datum, frame)
+            values = ne.errors_of(sol, ref.position, *ref_t.prepared.rows(j), frame)
             for g, idx in ne.GROUPS.items():
                 topic = ERROR_TOPICS[g]
-                r.rec.write_many(topic, err.stamp_ns.tolist(),
-                                 _error_encoder.encode(err.stamp_ns, vector=err.values[:, list(idx)]).messages())
-            r.errors_written += len(err.stamp_ns)
-            n += len(err.stamp_ns)
+                r.rec.write_many(topic, sol.stamp_ns.tolist(),
+                                 _error_encoder.encode(sol.stamp_ns, vector=values[:, list(idx)]).messages())
+            r.errors_written += len(sol.stamp_ns)
+            n += len(sol.stamp_ns)
         return n
 
     def flush(self) -> int:
@@ -732,9 +783,13 @@ class AnalyzerCore:
             extra['error_frame'] = ERROR_FRAME
             if self.reference.processed:
                 ref = self.reference.samples.trajectory('reference')
+                ref_t, frame = self.reference, self.cfg['orientation_frame']
                 try:
-                    err, _grid, n_gap, res = analyze(sol, ref, self.datum_rad, rate,
-                                                     self.cfg['orientation_frame'], **self.cfg['adev'])
+                    ref_t.prepared.update(ref_t.samples, ref_t.topic, self.datum_rad, frame)
+                    prepared = ne.Reference(ref, self.datum_rad, frame,
+                                            prepared=ref_t.prepared.rows(slice(0, ref_t.samples.n)))
+                    err, _grid, n_gap, res = analyze(sol, prepared, self.datum_rad, rate, frame,
+                                                     **self.cfg['adev'])
                 except (ne.NavErrorsError, A.AdevError) as exc:
                     extra['adev_note'] = str(exc)
                     self.log('warning', f'{r.run_dir}: no ADEV: {exc}')

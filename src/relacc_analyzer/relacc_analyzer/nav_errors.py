@@ -152,15 +152,22 @@ def grid_slots(stamp_ns, rate):
     return k
 
 
-def _sorted_unique(tr):
-    """Sort by stamp (stable), drop repeated stamps (keep the first); returns (traj, n_duplicates)."""
-    if np.all(np.diff(tr.stamp_ns) > 0):
-        return tr, 0
-    order = np.argsort(tr.stamp_ns, kind='stable')
-    s = tr.stamp_ns[order]
+def _sorted_unique_rows(stamp_ns):
+    """Rows that sort ``stamp_ns`` (stable) without repeated stamps (the first kept): ``(rows or None
+    when the stamps are already strictly increasing, n_duplicates)``."""
+    if np.all(np.diff(stamp_ns) > 0):
+        return None, 0
+    order = np.argsort(stamp_ns, kind='stable')
+    s = stamp_ns[order]
     keep = np.ones(s.size, dtype=bool)
     keep[1:] = s[1:] != s[:-1]
-    return tr.take(order[keep]), int(s.size - keep.sum())
+    return order[keep], int(s.size - keep.sum())
+
+
+def _sorted_unique(tr):
+    """Sort by stamp (stable), drop repeated stamps (keep the first); returns (traj, n_duplicates)."""
+    rows, dup = _sorted_unique_rows(tr.stamp_ns)
+    return (tr, 0) if rows is None else (tr.take(rows), dup)
 
 
 def _subset(x, idx, n):
@@ -203,22 +210,41 @@ def _attitude_velocity(tr, c_ref_datum, orientation_frame):
                                     c_ref_datum if orientation_frame == 'map' else None)
 
 
+def prepare_reference(tr, datum, orientation_frame='map'):
+    """What a reference contributes to the errors of every sample of ``tr`` (:class:`Trajectory`):
+    ``(c_ref_datum (M, 3, 3) = C_n(ref) <- n(datum), Euler angles [rad] (M, 3) and NED velocity (M, 3)
+    in the sample's own NED frame)``.  Sample by sample: the rows of any subset of ``tr`` prepared
+    alone are the same numbers (the analyzer prepares its reference as it arrives)."""
+    datum = tuple(float(x) for x in datum)
+    lat, lon, _h = frames.map_to_geodetic(tr.position, datum)
+    c_ref_datum = earth.dcm_ecef_to_ned(lat, lon) @ earth.dcm_ecef_to_ned(*datum[:2]).T
+    euler, v_ned = _attitude_velocity(tr, c_ref_datum, orientation_frame)
+    return c_ref_datum, euler, v_ned
+
+
 class Reference:
     """A reference trajectory prepared once for any number of comparisons: sorted and de-duplicated,
     with the rotation ``C_n(ref) <- n(datum)`` of every sample and its attitude and velocity in its
-    own NED frame.  :func:`compute_errors` accepts it in place of a :class:`Trajectory`."""
+    own NED frame.  :func:`compute_errors` accepts it in place of a :class:`Trajectory`.
+    ``prepared``: :func:`prepare_reference` of ``trajectory`` (all its rows, as given) when the caller
+    has it already."""
 
-    def __init__(self, trajectory, datum, orientation_frame='map'):
+    def __init__(self, trajectory, datum, orientation_frame='map', prepared=None):
         if orientation_frame not in ORIENTATION_FRAMES:
             raise NavErrorsError(f"orientation_frame must be 'map' or 'local', got {orientation_frame!r}")
         self.name = trajectory.name
         self.received = len(trajectory)
         self.datum = tuple(float(x) for x in datum)
         self.orientation_frame = orientation_frame
-        self.trajectory, self.duplicates = _sorted_unique(trajectory)
-        lat, lon, _h = frames.map_to_geodetic(self.trajectory.position, self.datum)
-        self.c_ref_datum = earth.dcm_ecef_to_ned(lat, lon) @ earth.dcm_ecef_to_ned(*self.datum[:2]).T
-        self.euler, self.v_ned = _attitude_velocity(self.trajectory, self.c_ref_datum, orientation_frame)
+        rows, self.duplicates = _sorted_unique_rows(trajectory.stamp_ns)
+        self.trajectory = trajectory if rows is None else trajectory.take(rows)
+        if prepared is None:
+            self.c_ref_datum, self.euler, self.v_ned = prepare_reference(self.trajectory, self.datum,
+                                                                         orientation_frame)
+        else:
+            if any(len(a) != len(trajectory) for a in prepared):
+                raise ValueError('Reference: prepared arrays of another length than the trajectory')
+            self.c_ref_datum, self.euler, self.v_ned = (a if rows is None else a[rows] for a in prepared)
 
 
 def compute_errors(solution, reference, datum, tolerance_ns=0, orientation_frame='map'):
@@ -249,13 +275,20 @@ def compute_errors(solution, reference, datum, tolerance_ns=0, orientation_frame
                              f'and {reference.name} ({len(ref)} samples, {span(ref)}) within '
                              f'{int(tolerance_ns)} ns')
     s = _subset(sol, i, len(sol))
-    c_ref_datum = _subset(reference.c_ref_datum, j, len(ref))
-    dpos = np.einsum('...ij,...j->...i', c_ref_datum,
-                     frames.enu_to_ned(s.position - _subset(ref.position, j, len(ref))))
-    e_s, v_s = _attitude_velocity(s, c_ref_datum, orientation_frame)
-    datt = att.euler_difference(e_s, _subset(reference.euler, j, len(ref)))
-    values = np.concatenate([dpos, v_s - _subset(reference.v_ned, j, len(ref)), np.degrees(datt)], axis=1)
+    n = len(ref)
+    values = errors_of(s, _subset(ref.position, j, n), _subset(reference.c_ref_datum, j, n),
+                       _subset(reference.euler, j, n), _subset(reference.v_ned, j, n), orientation_frame)
     return ErrorSeries(s.stamp_ns, values, cov)
+
+
+def errors_of(s, ref_position, c_ref_datum, ref_euler, ref_v_ned, orientation_frame='map'):
+    """The nine error channels (M, 9) of the samples ``s`` (:class:`Trajectory`) against the matched
+    reference samples, row by row: their ``map`` positions (M, 3) and :func:`prepare_reference`
+    values.  The arithmetic of :func:`compute_errors`, sample by sample."""
+    dpos = np.einsum('...ij,...j->...i', c_ref_datum, frames.enu_to_ned(s.position - ref_position))
+    e_s, v_s = _attitude_velocity(s, c_ref_datum, orientation_frame)
+    datt = att.euler_difference(e_s, ref_euler)
+    return np.concatenate([dpos, v_s - ref_v_ned, np.degrees(datt)], axis=1)
 
 
 def rmse(values):

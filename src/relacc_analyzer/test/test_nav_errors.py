@@ -233,3 +233,38 @@ def test_prepared_reference_gives_the_same_errors_and_checks_its_datum():
         ne.compute_errors(sol, prepared, (DATUM[0] + 1e-6, DATUM[1], DATUM[2]))
     with pytest.raises(ne.NavErrorsError, match='prepared for datum'):
         ne.compute_errors(sol, prepared, DATUM, orientation_frame='local')
+
+
+def test_reference_prepared_row_by_row_is_the_same_numbers_in_any_split_and_layout():
+    """The analyzer prepares its reference as samples arrive (chunks of any size, rows of a wider
+    array) and reuses the rows for every batch of errors: bit for bit the numbers of one call."""
+    rng = np.random.default_rng(3)
+    n = 5003
+    vals = np.empty((n, 10))
+    vals[:, 0:3] = rng.normal(0, 3000.0, (n, 3))
+    q = rng.normal(size=(n, 4))
+    vals[:, 3:7] = q / np.linalg.norm(q, axis=1, keepdims=True)
+    vals[:, 7:10] = rng.normal(0, 20.0, (n, 3))
+    stamps = np.arange(n, dtype=np.int64) * 5_000_000
+    wide = ne.Trajectory(stamps, vals[:, 0:3], vals[:, 3:7], vals[:, 7:10], name='reference')
+    dense = ne.Trajectory(stamps, *(np.ascontiguousarray(vals[:, a:b]) for a, b in ((0, 3), (3, 7), (7, 10))))
+    for frame in ne.ORIENTATION_FRAMES:
+        full = ne.prepare_reference(dense, DATUM, frame)
+        for tr in (wide, dense):
+            cuts = np.unique(np.concatenate([[0, n], rng.integers(0, n, 40), [1, 2, 3, 7, 4096]]))
+            parts = [ne.prepare_reference(tr.take(np.arange(a, b)), DATUM, frame) for a, b in zip(cuts[:-1], cuts[1:])]
+            for k in range(3):
+                np.testing.assert_array_equal(np.concatenate([p[k] for p in parts]), full[k])
+        ref = ne.Reference(dense, DATUM, frame)
+        pre = ne.Reference(wide, DATUM, frame, prepared=full)
+        back = np.concatenate([np.arange(n)[::-1], [5, 9]])     # unsorted, with repeated stamps
+        shuffled = ne.Reference(dense.take(back), DATUM, frame, prepared=tuple(a[back] for a in full))
+        assert shuffled.duplicates == 2
+        for other in (pre, shuffled):
+            for a, b in ((ref.c_ref_datum, other.c_ref_datum), (ref.euler, other.euler), (ref.v_ned, other.v_ned)):
+                np.testing.assert_array_equal(a, b)
+        sol = ne.Trajectory(stamps[::2], vals[::2, 0:3] + 0.5, vals[::2, 3:7], vals[::2, 7:10] - 0.1)
+        e = ne.compute_errors(sol, ref, DATUM, orientation_frame=frame)
+        rows = np.arange(0, n, 2)
+        np.testing.assert_array_equal(
+            ne.errors_of(sol, dense.position[rows], *(a[rows] for a in full), frame), e.values)
