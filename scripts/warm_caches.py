@@ -6,7 +6,7 @@
    source, every time (Python still *reads* ``.pyc`` files with that variable set).
 2. The numba kernels (``cache=True``: ``__pycache__/*.nbi|nbc`` beside the sources): a 30-s
    synthetic bag through relacc-basebag, one batch experiment on it (graft, EKF, analyzer,
-   report) and relacc-solve -- so the first ROS chain of a fresh clone does not spend tens of
+   report), relacc-solve and ekf_node's warm-up -- so the first ROS chain of a fresh clone does not spend tens of
    seconds of CPU per node compiling them while its inputs pile up.
 
 Run in the workspace environment (scripts/ws-env); prints one line; exit status 1 on failure.
@@ -38,6 +38,10 @@ def main():
                 print(f'[setup] warming the compiled caches: {" ".join(cmd[:1])} failed: '
                       f'{(r.stderr or r.stdout).strip().splitlines()[-1:]}', file=sys.stderr)
                 return 1
+    from gnss_ins_ekf.ekf import EkfConfig
+    from gnss_ins_ekf.imu_model import ImuModel
+    from gnss_ins_ekf.stream import warm_up
+    warm_up(ImuModel.table3('tactical'), EkfConfig())     # ekf_node's own warm-up (sample by sample)
     nbi = sum(1 for _ in (ROOT / 'src').rglob('*.nbi'))
     print(f'[setup] caches warmed in {time.monotonic() - t0:.0f} s ({nbi} numba kernels, bytecode of src/)')
     return 0
