@@ -99,8 +99,9 @@ def run_experiment(bag, cfg, out=None, jobs=None, batch=False, progress=True, st
     say(f'bag {bag}: {facts["imu_count"]} IMU samples at {facts["imu_rate_hz"]:.1f} Hz, '
         f'{facts["gnss_count"]} fixes, {facts["duration_s"]:.1f} s, reference '
         f'{"yes" if facts["reference_count"] else "no"}; datum from {facts["datum_source"]}')
-    say(f'{len(chains)} runs ({"batch, in-process" if batch else f"ROS nodes, {jobs} in parallel"}), '
-        f'forward + smoothed each -> {out}')
+    mode = ((f'batch, {jobs} worker processes' if jobs > 1 else 'batch, in this process') if batch
+            else f'ROS nodes, {jobs} in parallel')
+    say(f'{len(chains)} runs ({mode}), forward + smoothed each -> {out}')
     try:
         t_runs = time.monotonic()
         if batch:
