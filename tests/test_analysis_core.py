@@ -427,6 +427,47 @@ def test_core_reference_run(bag, tmp_path):
         cfg_for(tmp_path, reference='run')
 
 
+def test_core_reference_run_read_once_per_process(bag, tmp_path):
+    """The reference run is read and prepared once per process for every later core (a batch
+    worker's chains): their run directories and MCAP files are those of a first core, byte for byte;
+    a reference run written anew is read anew."""
+    datum_raw = ab.bag_topic_raw(bag.path, '/datum')[0]
+    ref_dir = tmp_path / 'ref'
+    ref_tr = accepted(bag.decoded[SOL[1]])
+    runs.write_run(ref_dir, ref_tr, error_class='none', grade='navigation', mode='smoothed', rate_hz=200.0,
+                   datum_deg=ab.DATUM_DEG)
+    msgs = [(t, r) for t, r in scrambled(bag, 5) if t == SOL[0]]
+
+    def one(out):
+        an._REFERENCE_RUNS.clear() if out.name == 'cold' else None
+        core = an.AnalyzerCore(cfg_for(out, reference='run', reference_run=str(ref_dir), solution_topics=[SOL[0]],
+                                       solution_modes=['forward']))
+        core.open()
+        core.on_datum(datum_raw)
+        for k, (_t, raw) in enumerate(msgs):
+            core.on_solution(0, raw)
+            if k % 501 == 0:
+                core.compute_pending(300)
+        assert all(x['written'] for x in core.finish(True))
+        return out / 'tactical-gbias-forward'
+    a, b = one(tmp_path / 'cold'), one(tmp_path / 'warm')
+    assert len(an._REFERENCE_RUNS) == 1
+    assert_same_run(a, b)
+    assert (a / 'tactical-gbias-forward.mcap').read_bytes() == (b / 'tactical-gbias-forward.mcap').read_bytes()
+    wobble = 0.01 * np.sin(np.arange(len(ref_tr)))[:, None]
+    shifted = ne.Trajectory(ref_tr.stamp_ns, ref_tr.position + wobble, ref_tr.orientation, ref_tr.velocity)
+    shutil.rmtree(ref_dir)
+    runs.write_run(ref_dir, shifted, error_class='none', grade='navigation', mode='smoothed', rate_hz=200.0,
+                   datum_deg=ab.DATUM_DEG)
+    c = one(tmp_path / 'new')
+    err = ne.compute_errors(accepted(bag.decoded[SOL[0]]), shifted, DATUM_RAD)
+    doc = an.load_adev(c / 'adev.json')
+    grid, _n_gap = err.on_grid(200.0)
+    np.testing.assert_array_equal(doc['adev'], A.oadev(grid, 200.0, A.averaging_factors(grid.shape[0]) / 200.0,
+                                                       engine=doc['engine']).adev)
+    assert not np.array_equal(doc['adev'], an.load_adev(a / 'adev.json')['adev'])
+
+
 def test_core_rejections_and_reference_checks(ts, tmp_path):
     core = an.AnalyzerCore(cfg_for(tmp_path, solution_topics=['/s'], solution_modes=['forward'],
                                    datum=list(ab.DATUM_DEG)))

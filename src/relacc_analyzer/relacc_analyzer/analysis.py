@@ -36,6 +36,7 @@ import json
 import math
 import os
 import shutil
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -327,9 +328,11 @@ class _Prepared:
         self.datum = None
 
     def update(self, samples: _Samples, topic, datum, orientation_frame) -> None:
-        """Prepare the rows ``n .. samples.n`` (all of them again for another datum)."""
+        """Prepare the rows ``n .. samples.n`` (all of them again, in new arrays, for another datum;
+        arrays given by :func:`_cached_reference_run` are never written: they are full)."""
         if datum != self.datum:
-            self.n, self.datum = 0, datum
+            self.__init__()
+            self.datum = datum
         if self.n == samples.n:
             return
         while samples.n > self.c.shape[0]:
@@ -343,6 +346,46 @@ class _Prepared:
 
     def rows(self, rows):
         return self.c[rows], self.euler[rows], self.v_ned[rows]
+
+    def use(self, datum, c, euler, v_ned) -> None:
+        """Start from rows prepared before (for ``datum``): read only, grown into new arrays."""
+        self.c, self.euler, self.v_ned = c, euler, v_ned
+        self.n, self.datum = c.shape[0], datum
+
+
+#: reference runs this process has read and prepared (``reference:=run``): every chain of a batch
+#: worker compares against the same clean run; at most REFERENCE_CACHE of them, the oldest dropped
+_REFERENCE_RUNS: dict = {}
+_REFERENCE_LOCK = threading.Lock()
+REFERENCE_CACHE = 1
+
+
+def _cached_reference_run(path):
+    """``(info, stamps, values (n, 10), {stamp: row}, prepared {(datum, frame): (c, euler, v_ned)})`` of the reference
+    run ``path``, read once per process and version of its files (path, size, mtime, inode of run.json
+    and solution.npz); raises RunFormatError.  The arrays are shared: never written."""
+    d = Path(path).resolve()
+    try:
+        key = (str(d), *((st.st_size, st.st_mtime_ns, st.st_ino)
+                         for st in ((d / runs.RUN_JSON).stat(), (d / runs.SOLUTION).stat())))
+    except OSError:
+        key = None
+    with _REFERENCE_LOCK:
+        hit = _REFERENCE_RUNS.get(key) if key is not None else None
+    if hit is not None:
+        return hit
+    info = runs.load_run(path)
+    tr = info.load('solution')
+    vals = np.concatenate([tr.position, tr.orientation, tr.velocity], axis=1)
+    for a in (tr.stamp_ns, vals):
+        a.flags.writeable = False
+    entry = (info, tr.stamp_ns, vals, dict(zip(tr.stamp_ns.tolist(), range(len(tr)))), {})
+    if key is not None:
+        with _REFERENCE_LOCK:
+            while len(_REFERENCE_RUNS) >= REFERENCE_CACHE:
+                _REFERENCE_RUNS.pop(next(iter(_REFERENCE_RUNS)))
+            _REFERENCE_RUNS[key] = entry
+    return entry
 
 
 class _Topic:
@@ -420,6 +463,7 @@ class AnalyzerCore:
         self.datum_stamp = 0
         self.datum_counts = {'received': 0, 'rejected': 0}
         self._typestore = None
+        self._reference_prepared = None        # the shared preparations of the reference run (cache)
         self.logged_rejections = 0
         self.opened = False
         self.finished = False
@@ -462,8 +506,7 @@ class AnalyzerCore:
         /datum) and its orientation frame this node's."""
         path = self.reference_run
         try:
-            info = runs.load_run(path)
-            tr = info.load('solution')
+            info, stamps, vals, rows, self._reference_prepared = _cached_reference_run(path)
         except runs.RunFormatError as err:
             raise AnalyzerError(f'reference run: {err}') from None
         if info.orientation_frame != self.cfg['orientation_frame']:
@@ -475,9 +518,9 @@ class AnalyzerCore:
             raise AnalyzerError(f'parameter datum {tuple(self.datum_deg)} differs from the datum '
                                 f'{self.reference_datum} of the reference run {path}')
         t = self.reference
-        n = len(tr)
-        k0 = t.samples.extend(tr.stamp_ns, np.concatenate([tr.position, tr.orientation, tr.velocity], axis=1))
-        t.seen.update(zip(tr.stamp_ns.tolist(), range(k0, k0 + n)))
+        n = stamps.shape[0]
+        k0 = t.samples.extend(stamps, vals)
+        t.seen.update(rows if k0 == 0 else zip(stamps.tolist(), range(k0, k0 + n)))
         t.received = n
         self.log('info', f'reference: solution of the run {path} ({n} samples, {info.label})')
 
@@ -658,6 +701,22 @@ class AnalyzerCore:
         self.log('info', f'datum ({d[0]:.9f}, {d[1]:.9f}, {d[2]:.3f}) from {self.datum_topic}')
 
     # -- processing
+    def _prepare_reference(self, datum) -> None:
+        """Every reference row prepared for ``datum`` (:class:`_Prepared`); a reference run's rows as
+        this process prepared them for an earlier chain, when it did."""
+        t, frame = self.reference, self.cfg['orientation_frame']
+        p, shared = t.prepared, self._reference_prepared
+        if shared is not None and p.datum != datum:
+            hit = shared.get((datum, frame))
+            if hit is not None and hit[0].shape[0] == t.samples.n:
+                p.use(datum, *hit)
+        p.update(t.samples, t.topic, datum, frame)
+        if shared is not None and (datum, frame) not in shared and p.n == t.samples.n:
+            arrays = tuple(a[:p.n].copy() for a in (p.c, p.euler, p.v_ned))
+            for a in arrays:
+                a.flags.writeable = False
+            shared[(datum, frame)] = arrays
+
     def pending(self) -> int:
         return sum(len(r.pairs_sol) for r in self.runs)
 
@@ -696,7 +755,7 @@ class AnalyzerCore:
                 k, j = k[order], j[order]
             sol = r.t.samples.trajectory(r.t.topic, k)
             ref = ref_t.samples.trajectory(ref_t.topic, j)
-            ref_t.prepared.update(ref_t.samples, ref_t.topic, datum, frame)
+            self._prepare_reference(datum)
             values = ne.errors_of(sol, ref.position, *ref_t.prepared.rows(j), frame)
             for g, idx in ne.GROUPS.items():
                 topic = ERROR_TOPICS[g]
@@ -785,7 +844,7 @@ class AnalyzerCore:
                 ref = self.reference.samples.trajectory('reference')
                 ref_t, frame = self.reference, self.cfg['orientation_frame']
                 try:
-                    ref_t.prepared.update(ref_t.samples, ref_t.topic, self.datum_rad, frame)
+                    self._prepare_reference(self.datum_rad)
                     prepared = ne.Reference(ref, self.datum_rad, frame,
                                             prepared=ref_t.prepared.rows(slice(0, ref_t.samples.n)))
                     err, _grid, n_gap, res = analyze(sol, prepared, self.datum_rad, rate, frame,
