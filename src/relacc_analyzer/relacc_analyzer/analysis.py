@@ -114,12 +114,13 @@ _error_encoder = wire.Encoder(VECTOR3_STAMPED, ERROR_FRAME)
 
 def analyze(solution: ne.Trajectory, reference, datum_rad, rate_hz: float, orientation_frame='map',
             grid='octave', per_decade=10, min_clusters=A.DEFAULT_MIN_CLUSTERS, engine='allantools',
-            tolerance_ns=0, workers=None):
+            tolerance_ns=0, workers=None, known=None):
     """Errors and ADEV of one solution: ``compute_errors`` -> ``on_grid(rate_hz)`` -> ``oadev`` on
     ``averaging_factors`` of the grid length (``reference``: a Trajectory or a
-    ``nav_errors.Reference``).  Returns ``(ErrorSeries, grid values (K, 9), n_gap_rows,
-    AdevResult)``; raises ``nav_errors.NavErrorsError`` / ``adev.AdevError``."""
-    err = ne.compute_errors(solution, reference, datum_rad, tolerance_ns, orientation_frame)
+    ``nav_errors.Reference``; ``known``: errors computed before, see ``compute_errors``).  Returns
+    ``(ErrorSeries, grid values (K, 9), n_gap_rows, AdevResult)``; raises
+    ``nav_errors.NavErrorsError`` / ``adev.AdevError``."""
+    err = ne.compute_errors(solution, reference, datum_rad, tolerance_ns, orientation_frame, known=known)
     values, n_gap = err.on_grid(rate_hz)
     m = A.averaging_factors(values.shape[0], grid, per_decade, min_clusters)
     return err, values, n_gap, A.oadev(values, rate_hz, m / rate_hz, engine=engine, workers=workers)
@@ -428,6 +429,8 @@ class _Run:
         self.waiting: dict[int, int] = {}          # stamp -> solution row without reference yet
         self.pairs_sol: list[int] = []             # solution rows of the pairs to compute, oldest first,
         self.pairs_ref: list[int] = []             # and their reference rows
+        self.errors = []                           # (stamps, values) of every batch of errors written,
+        self.errors_all = True                     # and whether that is every pair (none dropped)
         self.errors_written = 0
         self.datum_written = False
         self.first_log: int | None = None          # log time of the first recorded message
@@ -729,11 +732,13 @@ class AnalyzerCore:
         if datum is None or self.reference is None or self.datum_conflict:
             if not self.record or self.datum_conflict:
                 for r in self.runs:
+                    r.errors_all = r.errors_all and not r.pairs_sol
                     r.pairs_sol.clear()
                     r.pairs_ref.clear()
             return 0
         if not self.record:                 # the errors are only for the recording
             for r in self.runs:
+                r.errors_all = r.errors_all and not r.pairs_sol
                 r.pairs_sol.clear()
                 r.pairs_ref.clear()
             return 0
@@ -747,6 +752,7 @@ class AnalyzerCore:
             k = np.array(r.pairs_sol[:take], dtype=np.int64)
             j = np.array(r.pairs_ref[:take], dtype=np.int64)
             del r.pairs_sol[:take], r.pairs_ref[:take]
+            complete, r.errors_all = r.errors_all, False      # until this batch is written
             # nav_errors.compute_errors of these pairs: in stamp order (a stamp is accepted once per
             # topic, a pair matches equal stamps), the reference rows prepared once (_Prepared)
             stamps = r.t.samples.stamp[k]
@@ -763,6 +769,8 @@ class AnalyzerCore:
                                  _error_encoder.encode(sol.stamp_ns, vector=values[:, list(idx)]).messages())
             r.errors_written += len(sol.stamp_ns)
             n += len(sol.stamp_ns)
+            r.errors.append((sol.stamp_ns, values))
+            r.errors_all = complete
         return n
 
     def flush(self) -> int:
@@ -847,8 +855,12 @@ class AnalyzerCore:
                     self._prepare_reference(self.datum_rad)
                     prepared = ne.Reference(ref, self.datum_rad, frame,
                                             prepared=ref_t.prepared.rows(slice(0, ref_t.samples.n)))
+                    known = None
+                    if r.errors_all and r.errors and not r.pairs_sol:   # the recorded errors: every pair
+                        known = (np.concatenate([e[0] for e in r.errors]), np.concatenate([e[1] for e in r.errors]))
+                    r.errors = []
                     err, _grid, n_gap, res = analyze(sol, prepared, self.datum_rad, rate, frame,
-                                                     **self.cfg['adev'])
+                                                     **self.cfg['adev'], known=known)
                 except (ne.NavErrorsError, A.AdevError) as exc:
                     extra['adev_note'] = str(exc)
                     self.log('warning', f'{r.run_dir}: no ADEV: {exc}')

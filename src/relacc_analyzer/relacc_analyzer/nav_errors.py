@@ -247,7 +247,7 @@ class Reference:
             self.c_ref_datum, self.euler, self.v_ned = (a if rows is None else a[rows] for a in prepared)
 
 
-def compute_errors(solution, reference, datum, tolerance_ns=0, orientation_frame='map'):
+def compute_errors(solution, reference, datum, tolerance_ns=0, orientation_frame='map', known=None):
     """Errors of ``solution`` (:class:`Trajectory`) against ``reference`` (:class:`Trajectory`, or a
     :class:`Reference` prepared for the same datum and orientation frame, to compare many solutions
     against one reference); ``datum`` = origin of ``map`` ``(lat, lon [rad], h [m])``.
@@ -255,6 +255,11 @@ def compute_errors(solution, reference, datum, tolerance_ns=0, orientation_frame
     ``orientation_frame='map'`` (the contract, REP-105) takes the orientation w.r.t. the ENU axes of
     ``map``; ``'local'`` takes it w.r.t. the local ENU axes at each sample's own position (what a
     producer that converts a local-level ``q_nb`` with ``frames.q_nb_to_ros`` alone delivers).
+
+    ``known``: ``(stamps (K,), values (K, 9))``, errors computed before by :func:`errors_of` against
+    the same reference rows (in any order, e.g. the analyzer's batches): used, not computed again,
+    when their stamps are exactly those of the matched samples (the numbers are the same, sample by
+    sample); else ignored.
     """
     if not isinstance(reference, Reference):
         reference = Reference(reference, datum, orientation_frame)
@@ -275,6 +280,10 @@ def compute_errors(solution, reference, datum, tolerance_ns=0, orientation_frame
                              f'and {reference.name} ({len(ref)} samples, {span(ref)}) within '
                              f'{int(tolerance_ns)} ns')
     s = _subset(sol, i, len(sol))
+    if known is not None and len(known[0]) == i.size:
+        order = np.argsort(known[0], kind='stable')
+        if np.array_equal(known[0][order], s.stamp_ns):
+            return ErrorSeries(s.stamp_ns, known[1][order], cov)
     n = len(ref)
     values = errors_of(s, _subset(ref.position, j, n), _subset(reference.c_ref_datum, j, n),
                        _subset(reference.euler, j, n), _subset(reference.v_ned, j, n), orientation_frame)

@@ -268,3 +268,19 @@ def test_reference_prepared_row_by_row_is_the_same_numbers_in_any_split_and_layo
         rows = np.arange(0, n, 2)
         np.testing.assert_array_equal(
             ne.errors_of(sol, dense.position[rows], *(a[rows] for a in full), frame), e.values)
+
+
+def test_known_errors_are_used_only_when_they_are_those_of_the_match():
+    far = (30.5 + 0.05, 114.3 - 0.1, 30.0)
+    cases = [(far, [0, 0, 0], [0.01 * k, -0.02, 0.003], [5.0, 1.0, 0.0], [5.0, 1.0 + 0.001 * k, 0.0],
+              [1.0, 2.0, 170.0 + 3 * k], [1.0, 2.0 + 0.01, 170.0 + 3 * k + 0.02]) for k in range(6)]
+    ref, sol = trajectories(cases)
+    e = ne.compute_errors(sol, ref, DATUM)
+    back = np.arange(6)[::-1]
+    k = ne.compute_errors(sol, ref, DATUM, known=(e.stamp_ns[back], e.values[back]))
+    np.testing.assert_array_equal(k.values, e.values)
+    assert k.coverage == e.coverage
+    marked = e.values + 1.0
+    assert np.array_equal(ne.compute_errors(sol, ref, DATUM, known=(e.stamp_ns, marked)).values, marked)
+    for wrong in ((e.stamp_ns[:5], marked[:5]), (e.stamp_ns + 1, marked)):     # not the matched stamps
+        np.testing.assert_array_equal(ne.compute_errors(sol, ref, DATUM, known=wrong).values, e.values)
