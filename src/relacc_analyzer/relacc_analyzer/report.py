@@ -11,6 +11,12 @@ Reference (``--reference``):
   given with ``--clean-run``.  That run itself is not tabulated (its errors are zero by definition).
 - ``bag``: each run's own ``reference.npz`` (the bag's reference topic).
 
+The errors of a run against the clean run are computed once: a run whose analyzer compared it with
+exactly this reference and these settings (``reference_run`` in its run.json = the clean run, not
+rewritten since; ``adev.json`` of the same grid, engine and rate; exact stamp matching) is reported
+from its ``run.json`` (coverage, RMSE) and ``adev.json``: the numbers the report would compute (the
+same functions on the same arrays), read instead of recomputed.  ``--recompute`` computes every run.
+
 Incomplete runs (``complete: false`` in their run.json: the analyzer was stopped before the end of
 its input, e.g. SIGINT, so the run holds only part of the solution) are refused unless
 ``--allow-incomplete``; then a warning names them and report.md lists them at the top.
@@ -27,6 +33,7 @@ import json
 import math
 import os
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -38,7 +45,7 @@ from . import analysis
 from . import budget as B
 from . import montecarlo as MC
 from . import nav_errors as ne
-from .runs import RUN_CLASSES, RunFormatError, find_runs, load_run
+from .runs import RUN_CLASSES, RUN_JSON, SOLUTION, RunFormatError, find_runs, load_run
 
 PROG = 'relacc-report'
 REFERENCES = ('clean', 'bag')
@@ -104,9 +111,55 @@ def select_clean_run(runs, clean_run=None):
     return cands[0]
 
 
-def analyze_run(info, reference, settings, ref_info=None, workers=None):
+def analyzer_result(info, ref_info, settings):
+    """The RunResult of ``info`` against the clean run ``ref_info`` as its analyzer computed it
+    (``analysis.analyze``: ``compute_errors`` -> ``on_grid`` -> ``oadev``, the functions of
+    :func:`analyze_run`, on the same solution and reference arrays), read from its run.json and
+    adev.json; None unless that computation is exactly this one: reference ``ref_info`` (same path, its
+    files not newer than the adev.json), same datum, orientation frame and rate, exact stamp matching,
+    the report's tau grid, min_clusters and engine."""
+    meta = info.meta
+    ref = meta.get('reference_run')
+    if (not ref or meta.get('adev') != analysis.ADEV_FILE or settings.tolerance_ns != 0
+            or not isinstance(meta.get('coverage'), dict) or not isinstance(meta.get('rmse'), dict)
+            or meta['datum'] != ref_info.meta['datum'] or info.orientation_frame != ref_info.orientation_frame):
+        return None
+    try:
+        if Path(ref).resolve() != ref_info.path.resolve():
+            return None
+        path = info.path / analysis.ADEV_FILE
+        t_adev = path.stat().st_mtime_ns
+        if any((ref_info.path / f).stat().st_mtime_ns > t_adev for f in (RUN_JSON, SOLUTION)):
+            return None
+        doc = json.loads(path.read_text())
+        if (doc.get('format') != analysis.ADEV_FORMAT or doc.get('version') != 1
+                or doc.get('channels') != list(ne.CHANNELS) or doc.get('rate_hz') != info.rate_hz
+                or doc.get('grid') != settings.grid or doc.get('engine') != settings.engine
+                or doc.get('min_clusters') != settings.min_clusters
+                or (settings.grid == 'decade' and doc.get('per_decade') != settings.per_decade)):
+            return None
+        cov = ne.Coverage(**meta['coverage'])
+        nan = np.nan
+
+        def col(d, dtype):
+            return np.array([[nan if x is None else x for x in d[c]] for c in ne.CHANNELS], dtype=dtype).T
+        taus = np.array(doc['taus_s'], dtype=np.float64)
+        adev, n_terms = col(doc['adev'], np.float64), col(doc['n_terms'], np.int64)
+        n_gap = int(doc['n_gap_rows'])
+        n_nan = np.array([doc['n_nan'][c] for c in ne.CHANNELS], dtype=np.intp) - n_gap
+        rmse = np.array([nan if meta['rmse'][c] is None else meta['rmse'][c] for c in ne.CHANNELS],
+                        dtype=np.float64)
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if adev.shape != (taus.size, len(ne.CHANNELS)) or n_terms.shape != adev.shape or (n_nan < 0).any():
+        return None
+    return RunResult(info, cov, rmse, cov.matched - n_nan, n_nan, n_gap, taus, adev, n_terms)
+
+
+def analyze_run(info, reference, settings, ref_info=None, workers=None, reuse=False):
     """Errors, RMSE and ADEV of one run against ``reference`` (a Trajectory, or a nav_errors.Reference
-    prepared from the run ``ref_info``)."""
+    prepared from the run ``ref_info``).  ``reuse``: as its analyzer computed them when it did exactly
+    this (:func:`analyzer_result`)."""
     if ref_info is not None:
         if not _same_datum(info, ref_info):
             raise ReportError(f'{info.path}: datum {info.meta["datum"]} differs from the reference '
@@ -114,6 +167,10 @@ def analyze_run(info, reference, settings, ref_info=None, workers=None):
         if info.orientation_frame != ref_info.orientation_frame:
             raise ReportError(f'{info.path}: orientation_frame {info.orientation_frame!r} differs from '
                               f'the reference run ({ref_info.orientation_frame!r})')
+        if reuse:
+            res = analyzer_result(info, ref_info, settings)
+            if res is not None:
+                return res
     sol = info.load('solution')
     try:
         err, _grid, n_gap, res = analysis.analyze(
@@ -126,6 +183,26 @@ def analyze_run(info, reference, settings, ref_info=None, workers=None):
     n_nan_values = np.count_nonzero(~np.isfinite(err.values), axis=0)
     return RunResult(info, err.coverage, r, n_used, n_nan_values, n_gap, res.taus, res.adev,
                      res.n_terms)
+
+
+class _LazyReference:
+    """The clean run's solution prepared as a nav_errors.Reference on first use (once, shared by the
+    threads): not at all when every run is read from its analyzer's files."""
+
+    def __init__(self, info):
+        self.info = info
+        self._lock = threading.Lock()
+        self._ref = None
+
+    def get(self):
+        with self._lock:
+            if self._ref is None:
+                i = self.info
+                try:
+                    self._ref = ne.Reference(i.load('solution'), i.datum_rad, i.orientation_frame)
+                except ne.NavErrorsError as exc:
+                    raise ReportError(f'{i.path}: {exc}') from None
+            return self._ref
 
 
 def _view_ratios(by_class, band):
@@ -296,21 +373,18 @@ def check_complete(infos, allow):
     return bad
 
 
-def analyze(paths, settings, progress=True):
+def analyze(paths, settings, progress=True, reuse=True):
     """Load and analyse every run; returns ``(results, ref_description, ratios)``.  Runs marked
-    ``complete: false`` are refused unless ``settings.allow_incomplete`` (:func:`check_complete`)."""
+    ``complete: false`` are refused unless ``settings.allow_incomplete`` (:func:`check_complete`).
+    ``reuse``: a run its analyzer compared with exactly this reference is read (:func:`analyzer_result`)."""
     runs = find_runs(paths)
     ref_info = None
     if settings.reference == 'clean':
         ref_info = select_clean_run(runs, settings.clean_run)
         check_complete(runs + ([ref_info] if settings.clean_run else []), settings.allow_incomplete)
         _say(progress, f'[{PROG}] reference: clean run {ref_info.path} ({ref_info.label})')
-        try:
-            reference = ne.Reference(ref_info.load('solution'), ref_info.datum_rad,
-                                     ref_info.orientation_frame)
-        except ne.NavErrorsError as exc:
-            raise ReportError(f'{ref_info.path}: {exc}') from None
         todo = [r for r in runs if r.path.resolve() != ref_info.path.resolve()]
+        reference = _LazyReference(ref_info)
         ref_desc = f'smoothed solution of the clean run `{ref_info.path}` ({ref_info.label})'
         if is_incomplete(ref_info):
             ref_desc += INCOMPLETE_MARK
@@ -327,8 +401,12 @@ def analyze(paths, settings, progress=True):
         raise ReportError('nothing to report: the only run given is the clean reference run')
     def one(info):
         t0 = time.perf_counter()
-        ref = reference if ref_info is not None else info.load('reference')
-        return analyze_run(info, ref, settings, ref_info, workers=1), time.perf_counter() - t0
+        if ref_info is None:
+            return analyze_run(info, info.load('reference'), settings, workers=1), time.perf_counter() - t0
+        res = analyzer_result(info, ref_info, settings) if reuse else None
+        if res is None:
+            res = analyze_run(info, reference.get(), settings, ref_info, workers=1)
+        return res, time.perf_counter() - t0
 
     # runs in parallel threads (numpy and allantools release the GIL); results keep the run order
     results = []
@@ -664,6 +742,9 @@ def build_parser():
     p.add_argument('--jobs', type=int, default=0, metavar='N',
                    help='runs analysed in parallel threads (default 0 = the usable CPUs; the numbers '
                         'do not depend on it)')
+    p.add_argument('--recompute', action='store_true',
+                   help="compute every run's errors and ADEV, also those its analyzer computed already "
+                        'against this clean run (the same numbers; default: read from run.json and adev.json)')
     p.add_argument('--allow-incomplete', action='store_true',
                    help='report runs whose run.json says complete: false (interrupted recordings; default: '
                         'refused), with a warning and a list in report.md')
@@ -684,7 +765,7 @@ def main(argv=None):
     try:
         A.band_mask([1.0], settings.band)  # validates the band before any work
         t0 = time.perf_counter()
-        results, ref_desc, ratios = analyze(args.runs, settings, progress)
+        results, ref_desc, ratios = analyze(args.runs, settings, progress, reuse=not args.recompute)
         out = write_outputs(args.out or default_out(args.runs), results, ref_desc, ratios, settings,
                             progress)
         _say(progress, f'[{PROG}] wrote {out / "report.md"} ({time.perf_counter() - t0:.1f} s)')

@@ -238,3 +238,63 @@ def test_runs_differing_in_filter_grade_are_separate_groups(experiment, tmp_path
     assert gb[0]['N_m'] == gb[1]['N_m']  # same solution, reported twice, neither overwritten
     md = (tmp_path / 'out/report.md').read_text()
     assert '## tactical grade, forward (navigation filter)' in md and '## tactical grade, forward\n' in md
+
+
+def _as_the_analyzer_wrote_it(exp, engine='numba'):
+    """run.json + adev.json of every run but the clean smoothed one as analyzer_node writes them with
+    reference:=run (the clean smoothed run): analysis.analyze of its solution against that run."""
+    from relacc_analyzer import analysis
+    from relacc_analyzer import nav_errors as ne
+    clean = exp / 'navigation-none-smoothed'
+    ref_info = runs.load_run(clean)
+    ref = ref_info.load('solution')
+    adev_cfg = {'grid': 'octave', 'per_decade': 10, 'min_clusters': 9, 'engine': engine}
+    for d in sorted(exp.iterdir()):
+        if d == clean:
+            continue
+        info = runs.load_run(d)
+        err, _g, n_gap, res = analysis.analyze(info.load('solution'), ref, info.datum_rad, info.rate_hz,
+                                               info.orientation_frame, **adev_cfg)
+        (d / 'adev.json').write_text(json.dumps(analysis.adev_document(res, n_gap, adev_cfg), indent=1) + '\n')
+        meta = dict(info.meta, reference_run=str(clean.resolve()), adev='adev.json',
+                    coverage=err.coverage.as_dict(), rmse=dict(zip(CHANNELS, analysis._nan_to_none(ne.rmse(err.values)[0]))))
+        (d / 'run.json').write_text(json.dumps(meta, indent=2, sort_keys=True) + '\n')
+
+
+def test_errors_the_analyzer_computed_are_read_not_recomputed(experiment, tmp_path, monkeypatch):
+    """A run whose run.json/adev.json hold the analyzer's errors against this clean run is reported
+    from them: the same files byte for byte as recomputing (--recompute), including a run with NaN
+    samples and one with a gap; other settings, or a clean run written since, recompute."""
+    exp = _copy(experiment, tmp_path)
+
+    def nan_rows(a):
+        a['velocity'][[10, 11, 500]] = np.nan
+        return a
+    _edit_solution(exp / 'tactical-gwn-forward', nan_rows)
+    _edit_solution(exp / 'tactical-gsf-smoothed', lambda a: {k: np.delete(v, np.s_[4000:4100], axis=0)
+                                                             for k, v in a.items()})
+    _as_the_analyzer_wrote_it(exp)
+    computed = []
+    real = report.analyze_run
+    monkeypatch.setattr(report, 'analyze_run', lambda info, *a, **k: computed.append(info.path.name) or real(info, *a, **k))
+    args = [str(exp), '--adev-engine', 'numba', '--no-figures', '-q']
+    assert report.main(args + ['-o', str(tmp_path / 'read')]) == 0
+    assert computed == []
+    assert report.main(args + ['-o', str(tmp_path / 'computed'), '--recompute']) == 0
+    assert len(computed) == 15
+    for name in ('rmse.csv', 'adev.csv', 'ratios.csv', 'budget.csv', 'summary.json', 'report.md'):
+        assert (tmp_path / 'read' / name).read_bytes() == (tmp_path / 'computed' / name).read_bytes(), name
+    s = {(r['mode'], r['error_class']): r for r in json.loads((tmp_path / 'read/summary.json').read_text())['runs']}
+    assert s[('forward', 'gwn')]['nan_values_excluded'][3:6] == [3, 3, 3]
+    assert s[('smoothed', 'gsf')]['grid_gap_rows'] == 100
+    computed.clear()                    # the analyzer's engine and grid are not the report's: computed
+    assert report.main([str(exp), '--no-figures', '-q', '-o', str(tmp_path / 'a')]) == 0
+    assert report.main(args + ['--grid', 'decade', '-o', str(tmp_path / 'b')]) == 0
+    assert len(computed) == 30
+    computed.clear()                    # a clean run written after the analyzer's files: computed
+    import os
+    t = max(f.stat().st_mtime_ns for f in exp.glob('*/adev.json'))
+    os.utime(exp / 'navigation-none-smoothed' / 'solution.npz', ns=(t + 10**9, t + 10**9))
+    assert report.main(args + ['-o', str(tmp_path / 'c')]) == 0
+    assert len(computed) == 15
+    assert (tmp_path / 'c' / 'summary.json').read_bytes() == (tmp_path / 'computed' / 'summary.json').read_bytes()
