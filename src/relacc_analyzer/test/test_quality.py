@@ -73,3 +73,29 @@ def test_ratio_cells_above_1_05_name_their_cause(tmp_path):
     assert len(cells) == 18
     assert all('different GNSS fixes (52 used vs 50' in c for c in cells if '/gwn/' in c)
     assert all('GNSS floor 80 %' in c for c in cells if '/abias/' in c)
+
+
+def test_clean_run_against_its_bag_reference_read_from_the_analyzer_when_it_computed_it(tmp_path, monkeypatch):
+    """The clean smoothed run's RMSE against the bag reference: its analyzer's run.json numbers when
+    it compared the two (reference_topic, exact matching), else computed; the same finding."""
+    import json
+    from relacc_analyzer import analysis, runs
+    from relacc_analyzer import nav_errors as ne
+    runs.write_synthetic_experiment(tmp_path / 'runs', duration_s=20.0, classes=('abias', 'all'), modes=('smoothed',))
+    cfg = {'reference_grade': 'navigation'}
+    d = tmp_path / 'runs' / 'navigation-none-smoothed'
+    meta = json.loads((d / 'run.json').read_text())
+    sol, ref = (np.load(d / f) for f in ('solution.npz', 'reference.npz'))
+    tr = {k: ne.Trajectory(z['stamp_ns'], z['position'], z['orientation'] * 1.0, z['velocity']) for k, z in
+          (('s', sol), ('r', ref))}
+    tr['s'].position[5:50] += 0.01 * np.arange(45)[:, None]      # not zero against its bag reference
+    np.savez(d / 'solution.npz', stamp_ns=tr['s'].stamp_ns, position=tr['s'].position,
+             orientation=tr['s'].orientation, velocity=tr['s'].velocity)
+    computed = Q.reference_findings(tmp_path, cfg, 0.02)
+    err = ne.compute_errors(tr['s'], tr['r'], runs.load_run(d).datum_rad)
+    meta.update(reference_topic='/reference/odometry', reference_run=None, coverage=err.coverage.as_dict(),
+                rmse=dict(zip(ne.CHANNELS, analysis._nan_to_none(ne.rmse(err.values)[0]))))
+    (d / 'run.json').write_text(json.dumps(meta))
+    monkeypatch.setattr(ne, 'compute_errors', lambda *a, **k: (_ for _ in ()).throw(AssertionError('computed')))
+    assert Q.reference_findings(tmp_path, cfg, 0.02) == computed
+    assert computed[0]['rmse_h'] > 0.01

@@ -142,6 +142,27 @@ def chain_findings(records, cfg):
     return out
 
 
+def _analyzer_rmse(info):
+    """The RMSE (9,) of the run against its bag reference as its analyzer computed it (run.json
+    ``rmse``: ``nav_errors.rmse`` of ``compute_errors`` of the solution against the reference samples
+    it received, those of reference.npz, exact matching), when it did and the arrays are not newer
+    than run.json; else None."""
+    from .. import nav_errors as ne
+    from ..runs import REFERENCE, RUN_JSON, SOLUTION
+    m = info.meta
+    cov, rm = m.get('coverage'), m.get('rmse')
+    if (not m.get('reference_topic') or m.get('reference_run') or not isinstance(rm, dict)
+            or not isinstance(cov, dict) or cov.get('tolerance_ns') != 0):
+        return None
+    try:
+        t = (info.path / RUN_JSON).stat().st_mtime_ns
+        if any((info.path / f).stat().st_mtime_ns > t for f in (SOLUTION, REFERENCE)):
+            return None
+        return np.array([np.nan if rm[c] is None else float(rm[c]) for c in ne.CHANNELS])
+    except (OSError, KeyError, TypeError, ValueError):
+        return None
+
+
 def reference_findings(out_dir, cfg, sigma_h):
     """The clean smoothed run against the bag's own reference (when the bag has one)."""
     from .. import nav_errors as ne
@@ -152,11 +173,13 @@ def reference_findings(out_dir, cfg, sigma_h):
         info = load_run(d)
         if not info.has_reference:
             return []
-        err = ne.compute_errors(info.load('solution'), info.load('reference'), info.datum_rad, 0,
-                                info.orientation_frame)
+        r = _analyzer_rmse(info)
+        if r is None:
+            err = ne.compute_errors(info.load('solution'), info.load('reference'), info.datum_rad, 0,
+                                    info.orientation_frame)
+            r, _n = ne.rmse(err.values)
     except (RunFormatError, ne.NavErrorsError) as exc:
         return [_f('clean_vs_reference', 'warning', f'clean run against the bag reference: {exc}')]
-    r, _n = ne.rmse(err.values)
     hor = float(math.hypot(r[0], r[1]))
     lim = LIMITS['ref_sigma'] * sigma_h + 0.01 if sigma_h else math.inf
     detail = (f"clean smoothed run against the bag's reference: RMSE horizontal {hor:.4f} m, down {r[2]:.4f} m, "
