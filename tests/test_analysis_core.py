@@ -281,7 +281,8 @@ def test_batches_equal_one_at_a_time(bag, ts, tmp_path):
     """on_solutions (the node's path: each take as one batch per topic) writes the same arrays,
     counts, ADEV and MCAP messages as on_solution message by message, with rejected samples
     (NaN, duplicate stamp), a wrong frame id and big-endian messages inside batches (those batches
-    fall back to the per-message path, the others go through as one array operation)."""
+    fall back to the per-message path, the others go through as one array operation); so do
+    on_references and on_solutions given the decoded values (batch mode's path)."""
     datum_raw = ab.bag_topic_raw(bag.path, '/datum')[0]
     msgs = scrambled(bag, 4)
     rng = np.random.default_rng(2)
@@ -298,19 +299,28 @@ def test_batches_equal_one_at_a_time(bag, ts, tmp_path):
     struct.pack_into('<iI', bad, 4, sec - 1, nsec + 1_000_000_000)
     msgs[sol0[1500]] = (SOL[0], bytes(bad))
     outs = []
-    for batched in (False, True):
-        out = tmp_path / f'b{int(batched)}'
+    for batched in (0, 1, 2):
+        out = tmp_path / f'b{batched}'
         core = an.AnalyzerCore(cfg_for(out))
         core.open()
         core.on_datum(datum_raw)
         box = {0: [], 1: []}
+        refs = []
+
+        def values(raws):
+            d = wire.batch(raws, ODOMETRY) if batched == 2 and raws else None
+            return None if d is None else (d.stamp_ns, d.frame_id, d.get('position', 'orientation', 'twist_linear'))
 
         def flush():
+            core.on_references(refs, values(refs))
+            refs.clear()
             for i, b in box.items():
-                core.on_solutions(i, b)
+                core.on_solutions(i, b, values(b))
                 b.clear()
         for k, (t, raw) in enumerate(msgs):
-            if t == '/reference/odometry':
+            if t == '/reference/odometry' and batched == 2:
+                refs.append(raw)
+            elif t == '/reference/odometry':
                 core.on_reference(raw)
             elif batched:
                 if k in (sol0[1200], sol0[1250]):     # one batch of only the wrong frame id
@@ -328,12 +338,13 @@ def test_batches_equal_one_at_a_time(bag, ts, tmp_path):
         assert [s['written'] for s in core.finish(True)] == [True, True]
         outs.append({m: out / runs.run_name('tactical', 'gbias', m) for m in ab.SOLUTION_TOPICS})
     for mode in ab.SOLUTION_TOPICS:
-        a, b = outs[0][mode], outs[1][mode]
-        assert_same_run(a, b)
-        ra, rb = (dds.read_mcap_both(d / f'{d.name}.mcap') for d in (a, b))
-        assert ra['stats'] == rb['stats']
-        for t in ra['mcap']:
-            assert ra['mcap'][t][3] == rb['mcap'][t][3], t
+        for other in outs[1:]:
+            a, b = outs[0][mode], other[mode]
+            assert_same_run(a, b)
+            ra, rb = (dds.read_mcap_both(d / f'{d.name}.mcap') for d in (a, b))
+            assert ra['stats'] == rb['stats']
+            for t in ra['mcap']:
+                assert ra['mcap'][t][3] == rb['mcap'][t][3], t
     c = json.loads((outs[1]['forward'] / 'run.json').read_text())['counts']['solution']
     assert c['rejected_by_reason'] == {'nonfinite_value': 2, 'duplicate_stamp': 1, 'wrong_frame_id': 50,
                                        'malformed_message': 1}

@@ -624,31 +624,74 @@ class AnalyzerCore:
             r.pairs_sol.append(k)
             r.pairs_ref.append(j)
 
-    def on_solutions(self, index: int, raws) -> None:
+    def _accept_all(self, t: _Topic, raws, values):
+        """A batch of ``t`` whose messages are all accepted (:meth:`_accept`), taken as one array
+        operation: ``(first row, stamps list)``; None (nothing taken) for any other batch."""
+        if len(raws) < 2 and values is None:
+            return None
+        if values is None:
+            dec = wire.batch(raws, ODOMETRY)
+            if dec is None:
+                return None
+            values = (dec.stamp_ns, dec.frame_id, dec.get(*_VALUES))
+        stamps, frame_id, vals = values
+        if len(stamps) != len(raws) or vals.shape != (len(raws), 10):
+            raise ValueError(f'{t.topic}: {len(raws)} messages but values of {len(stamps)} stamps {vals.shape}')
+        q = vals[:, 3:7]
+        st = stamps.tolist()
+        if ((self.cfg['frame_id'] and frame_id != self.cfg['frame_id'])
+                or not np.isfinite(vals).all() or not ((q * q).sum(axis=1) >= 1e-12).all()
+                or len(set(st)) != len(st) or not t.seen.keys().isdisjoint(st)):
+            return None
+        t.received += len(st)
+        k0 = t.samples.extend(stamps, vals)
+        t.seen.update(zip(st, range(k0, k0 + len(st))))
+        return k0, st
+
+    def on_references(self, raws, values=None) -> None:
+        """``on_reference(raw)`` for each of ``raws`` in order, with the same counts, samples,
+        recordings and pairs; a batch whose messages are all accepted goes through as one array
+        operation (``values``: see :meth:`on_solutions`), any other batch message by message."""
+        if not raws:
+            return
+        t = self.reference
+        taken = self._accept_all(t, raws, values)
+        if taken is None:
+            for raw in raws:
+                self.on_reference(raw)
+            return
+        k0, st = taken
+        for r in self.runs:
+            self._record(r, t.topic, st[0], raws[0])
+            if r.rec is not None:
+                r.rec.write_many(t.topic, st[1:], raws[1:])
+        t.recorded += self.record * len(st)
+        for r in self.runs:
+            if r.waiting:
+                for x, row in zip(st, range(k0, k0 + len(st))):
+                    k = r.waiting.pop(x, None)
+                    if k is not None:
+                        r.pairs_sol.append(k)
+                        r.pairs_ref.append(row)
+
+    def on_solutions(self, index: int, raws, values=None) -> None:
         """``on_solution(index, raw)`` for each of ``raws`` in order, with the same counts, samples,
         recording and pairs; a batch of one stream whose messages are all accepted goes through as
-        one array operation, any other batch message by message."""
+        one array operation, any other batch message by message.  ``values``: ``(stamps (n,) int64,
+        header frame_id, position | orientation xyzw | twist.linear (n, 10) float64)``, what
+        ``gnss_ins_ekf.wire`` decodes from ``raws`` -- given by a caller that encoded the messages
+        from these arrays (batch mode), so that they are not decoded again."""
         if not raws:
             return
         r = self.runs[index]
         t = r.t
-        dec = wire.batch(raws, ODOMETRY) if len(raws) > 1 else None
-        if dec is not None:
-            stamps, frame_id, vals = dec.stamp_ns, dec.frame_id, dec.get(*_VALUES)
-            q = vals[:, 3:7]
-            st = stamps.tolist()
-            if ((self.cfg['frame_id'] and frame_id != self.cfg['frame_id'])
-                    or not np.isfinite(vals).all() or not ((q * q).sum(axis=1) >= 1e-12).all()
-                    or len(set(st)) != len(st) or not t.seen.keys().isdisjoint(st)):
-                dec = None
-        if dec is None:
+        taken = self._accept_all(t, raws, values)
+        if taken is None:
             for raw in raws:
                 self.on_solution(index, raw)
             return
+        k0, st = taken
         n = len(st)
-        t.received += n
-        k0 = t.samples.extend(stamps, vals)
-        t.seen.update(zip(st, range(k0, k0 + n)))
         self._record(r, t.topic, st[0], raws[0])
         if r.rec is not None:
             r.rec.write_many(t.topic, st[1:], raws[1:])
