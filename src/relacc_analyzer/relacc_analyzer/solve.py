@@ -47,7 +47,7 @@ SENSORS_DTYPE = np.dtype([('stamp_ns', '<i8'), ('forward', '<f8', (12,)), ('forw
                           ('smoothed', '<f8', (12,)), ('smoothed_std', '<f8', (12,))])
 #: the player's keys a solve takes (topics and window)
 PLAYER_KEYS = ('imu_topic', 'gnss_topic', 'reference_topic', 'start', 'end')
-QUEUE_BLOCKS = 64                # decoded bag blocks between the reader thread and the filter
+QUEUE_BLOCKS = 8                 # decoded bag blocks between the reader thread and the filter (bounded memory)
 IMU_BLOCK = 8192                 # IMU samples per block given to the filter
 
 
