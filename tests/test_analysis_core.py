@@ -282,7 +282,8 @@ def test_batches_equal_one_at_a_time(bag, ts, tmp_path):
     counts, ADEV and MCAP messages as on_solution message by message, with rejected samples
     (NaN, duplicate stamp), a wrong frame id and big-endian messages inside batches (those batches
     fall back to the per-message path, the others go through as one array operation); so do
-    on_references and on_solutions given the decoded values (batch mode's path)."""
+    on_references and on_solutions given the decoded values, also with the solutions as the
+    (n, size) rows of fixed-size messages (batch mode's path)."""
     datum_raw = ab.bag_topic_raw(bag.path, '/datum')[0]
     msgs = scrambled(bag, 4)
     rng = np.random.default_rng(2)
@@ -299,7 +300,7 @@ def test_batches_equal_one_at_a_time(bag, ts, tmp_path):
     struct.pack_into('<iI', bad, 4, sec - 1, nsec + 1_000_000_000)
     msgs[sol0[1500]] = (SOL[0], bytes(bad))
     outs = []
-    for batched in (0, 1, 2):
+    for batched in (0, 1, 2, 3):
         out = tmp_path / f'b{batched}'
         core = an.AnalyzerCore(cfg_for(out))
         core.open()
@@ -308,17 +309,22 @@ def test_batches_equal_one_at_a_time(bag, ts, tmp_path):
         refs = []
 
         def values(raws):
-            d = wire.batch(raws, ODOMETRY) if batched == 2 and raws else None
-            return None if d is None else (d.stamp_ns, d.frame_id, d.get('position', 'orientation', 'twist_linear'))
+            d = wire.batch(raws, ODOMETRY) if batched >= 2 and raws else None
+            return None if d is None else (d.stamp_ns, d.frame_id, d.get(*an.ODOMETRY_VALUES))
+
+        def given(raws):                       # batched 3: messages of one size as their rows
+            if batched < 3 or not raws or len(set(map(len, raws))) != 1:
+                return raws
+            return np.frombuffer(b''.join(raws), np.uint8).reshape(len(raws), -1)
 
         def flush():
             core.on_references(refs, values(refs))
             refs.clear()
             for i, b in box.items():
-                core.on_solutions(i, b, values(b))
+                core.on_solutions(i, given(b), values(b))
                 b.clear()
         for k, (t, raw) in enumerate(msgs):
-            if t == '/reference/odometry' and batched == 2:
+            if t == '/reference/odometry' and batched >= 2:
                 refs.append(raw)
             elif t == '/reference/odometry':
                 core.on_reference(raw)

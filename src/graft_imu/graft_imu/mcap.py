@@ -434,6 +434,7 @@ def _first(item):
 
 _QOS_PRESETS = ('data', 'latched')
 MCAP_COMPRESSIONS = ('zstd', 'lz4', 'none')
+ZSTD_LEVEL = 1                  # zstd level of every chunk McapWriter compresses
 _MSG_HEAD = struct.Struct('<BQHIQQ').pack      # opcode, record length, channel, sequence, log, publish
 
 
@@ -468,7 +469,9 @@ def _compressor(compression: str):
             from compression import zstd  # type: ignore[import-not-found]  (Python >= 3.14)
         except ImportError:
             from backports import zstd  # type: ignore[import-not-found,no-redef]
-        return 'zstd', zstd.compress
+        # level 1: 1.6x the speed of the default level 3 for 3 % more bytes on the analyzer's
+        # recordings (Odometry + /errors/*: 480 against 300 MB/s, ratio 3.71 against 3.83)
+        return 'zstd', lambda data: zstd.compress(data, level=ZSTD_LEVEL)
     if compression == 'lz4':
         from lz4.frame import compress  # type: ignore[import-untyped]
         return 'lz4', compress
@@ -633,7 +636,17 @@ class McapWriter:
 
     def write_many(self, topic: str, log_times_ns, raws) -> None:
         """``write(topic, t, raw)`` for each pair, in order (the same bytes; messages of one size, as
-        the fixed-size Odometry and Vector3Stamped, are laid out with numpy a chunk at a time)."""
+        the fixed-size Odometry and Vector3Stamped, are laid out with numpy a chunk at a time).
+        ``raws``: a sequence of messages, or an ``(n, size)`` uint8 array of ``n`` messages of
+        ``size`` bytes each (``gnss_ins_ekf.wire.Batch.rows``)."""
+        if isinstance(raws, np.ndarray):
+            if raws.ndim != 2 or raws.dtype != np.uint8:
+                raise ValueError(f'{topic}: messages as an array must be (n, size) uint8, got {raws.dtype} {raws.shape}')
+            if len(log_times_ns) != raws.shape[0]:
+                raise ValueError(f'{topic}: {raws.shape[0]} messages but {len(log_times_ns)} log times')
+            if raws.shape[0] == 0:
+                return None
+            return self._write_fixed(topic, np.asarray(log_times_ns, dtype=np.int64), raws, raws.shape[1])
         n = len(raws)
         if n >= 16:
             size0 = len(raws[0])
@@ -674,7 +687,7 @@ class McapWriter:
         rec['op'], rec['len'], rec['ch'] = 0x05, 22 + size0, cid
         rec['seq'] = (seq0 + np.arange(n, dtype=np.int64)) & 0xFFFFFFFF
         rec['log'] = rec['pub'] = t
-        rec['data'] = np.frombuffer(b''.join(raws), np.uint8).reshape(n, size0)
+        rec['data'] = raws if isinstance(raws, np.ndarray) else np.frombuffer(b''.join(raws), np.uint8).reshape(n, size0)
         blob = memoryview(rec).cast('B')
         step = rec.itemsize
         i = 0

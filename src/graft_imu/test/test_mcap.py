@@ -227,20 +227,22 @@ def test_write_many_writes_the_bytes_of_write_one_by_one(tmp_path, chunk_size):
     batches = [('/a', t_fixed[:5], fixed[:5]), ('/a', t_fixed[5:400], fixed[5:400]),
                ('/b', t_mixed, mixed), ('/a', t_fixed[400:], fixed[400:])]
     files = []
-    for many in (False, True):
+    for many in (False, True, 'rows'):
         path = tmp_path / f'{many}.mcap'
         w = mcap.McapWriter(path, compression='none', chunk_size=chunk_size)
         w.add_topic('/a', IMU, 'data')
         w.add_topic('/b', NAVSATFIX, 'data')
         for topic, ts, raws in batches:
-            if many:
+            if many == 'rows' and len(set(map(len, raws))) == 1:     # (n, size) uint8 rows
+                w.write_many(topic, np.array(ts), np.frombuffer(b''.join(raws), np.uint8).reshape(len(raws), -1))
+            elif many:
                 w.write_many(topic, ts, raws)
             else:
                 for t, raw in zip(ts, raws):
                     w.write(topic, t, raw)
         w.close()
         files.append(path.read_bytes())
-    assert files[0] == files[1]
+    assert files[0] == files[1] == files[2]
     with open(tmp_path / 'True.mcap', 'rb') as f:
         got = [(c.topic, m.log_time, m.sequence, m.data) for _s, c, m in make_reader(f).iter_messages(log_time_order=False)]
     want = [(topic, t, raw) for topic, ts, raws in batches for t, raw in zip(ts, raws)]

@@ -103,8 +103,8 @@ class AnalyzerError(RuntimeError):
 # CDR (gnss_ins_ekf.wire): nav_msgs/Odometry in, geometry_msgs/Vector3Stamped out
 
 #: the values of an Odometry the analyzer uses: position (3), orientation x, y, z, w (4), twist.linear (3)
-_VALUES = ('position', 'orientation', 'twist_linear')
-_read_odometry = wire.Reader(ODOMETRY, *_VALUES)
+ODOMETRY_VALUES = ('position', 'orientation', 'twist_linear')
+_read_odometry = wire.Reader(ODOMETRY, *ODOMETRY_VALUES)
 _error_encoder = wire.Encoder(VECTOR3_STAMPED, ERROR_FRAME)
 
 
@@ -633,7 +633,7 @@ class AnalyzerCore:
             dec = wire.batch(raws, ODOMETRY)
             if dec is None:
                 return None
-            values = (dec.stamp_ns, dec.frame_id, dec.get(*_VALUES))
+            values = (dec.stamp_ns, dec.frame_id, dec.get(*ODOMETRY_VALUES))
         stamps, frame_id, vals = values
         if len(stamps) != len(raws) or vals.shape != (len(raws), 10):
             raise ValueError(f'{t.topic}: {len(raws)} messages but values of {len(stamps)} stamps {vals.shape}')
@@ -680,19 +680,21 @@ class AnalyzerCore:
         one array operation, any other batch message by message.  ``values``: ``(stamps (n,) int64,
         header frame_id, position | orientation xyzw | twist.linear (n, 10) float64)``, what
         ``gnss_ins_ekf.wire`` decodes from ``raws`` -- given by a caller that encoded the messages
-        from these arrays (batch mode), so that they are not decoded again."""
-        if not raws:
+        from these arrays (batch mode), so that they are not decoded again; that caller may give
+        ``raws`` as the ``(n, size)`` uint8 rows of fixed-size messages (``wire.Batch.rows``)."""
+        if len(raws) == 0:
             return
         r = self.runs[index]
         t = r.t
-        taken = self._accept_all(t, raws, values)
+        rows = isinstance(raws, np.ndarray)
+        taken = self._accept_all(t, raws, values) if values is not None or not rows else None
         if taken is None:
             for raw in raws:
-                self.on_solution(index, raw)
+                self.on_solution(index, raw.tobytes() if rows else raw)
             return
         k0, st = taken
         n = len(st)
-        self._record(r, t.topic, st[0], raws[0])
+        self._record(r, t.topic, st[0], raws[0].tobytes() if rows else raws[0])
         if r.rec is not None:
             r.rec.write_many(t.topic, st[1:], raws[1:])
             t.recorded += n
@@ -808,8 +810,7 @@ class AnalyzerCore:
             values = ne.errors_of(sol, ref.position, *ref_t.prepared.rows(j), frame)
             for g, idx in ne.GROUPS.items():
                 topic = ERROR_TOPICS[g]
-                r.rec.write_many(topic, sol.stamp_ns.tolist(),
-                                 _error_encoder.encode(sol.stamp_ns, vector=values[:, list(idx)]).messages())
+                r.rec.write_many(topic, sol.stamp_ns, _error_encoder.encode(sol.stamp_ns, vector=values[:, list(idx)]).rows)
             r.errors_written += len(sol.stamp_ns)
             n += len(sol.stamp_ns)
             r.errors.append((sol.stamp_ns, values))

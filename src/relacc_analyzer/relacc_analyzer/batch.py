@@ -284,7 +284,7 @@ def record_runs(data, chain, ap, o, st, k_ns, gyro, sols):
     directories and MCAP files are the node's (errors against the clean smoothed run with
     ``reference:=run``).  Returns the analyzer counts and the published counts."""
     from gnss_ins_ekf import wire
-    from .analysis import AnalyzerCore, AnalyzerError, check_params
+    from .analysis import ODOMETRY_VALUES, AnalyzerCore, AnalyzerError, check_params
     from .nav_errors import NavErrorsError
     logs = []
     core = AnalyzerCore(check_params(ap), log=lambda level, msg: logs.append((level, msg)))
@@ -292,8 +292,9 @@ def record_runs(data, chain, ap, o, st, k_ns, gyro, sols):
         core.open()
         core.on_datum(data.datum_raw)
         if ap['reference'] == 'bag':
-            for raw in data.ref_raws or ():
-                core.on_reference(raw)
+            refs = data.ref_raws or []
+            for i in range(0, len(refs), RECORD_BATCH):
+                core.on_references(refs[i:i + RECORD_BATCH])
         enc = wire.Encoder(contract.ODOMETRY, o['map_frame'], o['child_frame_id'] or data.frame_id or 'base_link')
         fields = wire.FIELDS[contract.ODOMETRY]
         published = {}
@@ -302,7 +303,9 @@ def record_runs(data, chain, ap, o, st, k_ns, gyro, sols):
             for i in range(0, len(k_ns), RECORD_BATCH):
                 sl = slice(i, i + RECORD_BATCH)
                 ros = st.solution_to_ros(sol, gyro, sl)
-                core.on_solutions(k, enc.encode(k_ns[sl], **{f: ros[f] for f in fields}).messages())
+                # the arrays the messages are encoded from are what the core would decode from them
+                values = (k_ns[sl], o['map_frame'], np.hstack([ros[f] for f in ODOMETRY_VALUES]))
+                core.on_solutions(k, enc.encode(k_ns[sl], **{f: ros[f] for f in fields}).rows, values)
                 core.compute_pending()
             published[topic] = len(k_ns)
     except (AnalyzerError, NavErrorsError) as exc:
