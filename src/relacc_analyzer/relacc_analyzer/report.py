@@ -31,11 +31,11 @@ import csv
 import dataclasses
 import json
 import math
+import multiprocessing
 import os
 import sys
-import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -66,7 +66,7 @@ class Settings:
     band: tuple = A.DEFAULT_BAND
     tolerance_ns: int = 0
     engine: str = 'allantools'
-    workers: int = 0  # runs analysed in parallel threads; 0 = the usable CPUs
+    workers: int = 0  # runs analysed in parallel (forked processes); 0 = the usable CPUs
     figures: bool = True
     allow_incomplete: bool = False  # report runs whose run.json says complete: false (with a warning)
 
@@ -186,23 +186,21 @@ def analyze_run(info, reference, settings, ref_info=None, workers=None, reuse=Fa
 
 
 class _LazyReference:
-    """The clean run's solution prepared as a nav_errors.Reference on first use (once, shared by the
-    threads): not at all when every run is read from its analyzer's files."""
+    """The clean run's solution prepared as a nav_errors.Reference on first use (once): not at all
+    when every run is read from its analyzer's files."""
 
     def __init__(self, info):
         self.info = info
-        self._lock = threading.Lock()
         self._ref = None
 
     def get(self):
-        with self._lock:
-            if self._ref is None:
-                i = self.info
-                try:
-                    self._ref = ne.Reference(i.load('solution'), i.datum_rad, i.orientation_frame)
-                except ne.NavErrorsError as exc:
-                    raise ReportError(f'{i.path}: {exc}') from None
-            return self._ref
+        if self._ref is None:
+            i = self.info
+            try:
+                self._ref = ne.Reference(i.load('solution'), i.datum_rad, i.orientation_frame)
+            except ne.NavErrorsError as exc:
+                raise ReportError(f'{i.path}: {exc}') from None
+        return self._ref
 
 
 def _view_ratios(by_class, band):
@@ -399,25 +397,55 @@ def analyze(paths, settings, progress=True, reuse=True):
         raise ReportError(f'unknown reference {settings.reference!r} (choose clean or bag)')
     if not todo:
         raise ReportError('nothing to report: the only run given is the clean reference run')
-    def one(info):
-        t0 = time.perf_counter()
-        if ref_info is None:
-            return analyze_run(info, info.load('reference'), settings, workers=1), time.perf_counter() - t0
-        res = analyzer_result(info, ref_info, settings) if reuse else None
-        if res is None:
-            res = analyze_run(info, reference.get(), settings, ref_info, workers=1)
-        return res, time.perf_counter() - t0
+    done = {}
 
-    # runs in parallel threads (numpy and allantools release the GIL); results keep the run order
-    results = []
-    with ThreadPoolExecutor(min(settings.workers or A.default_workers(), len(todo))) as ex:
-        for k, (res, dt) in enumerate(ex.map(one, todo), 1):
-            results.append(res)
-            c = res.coverage
-            _say(progress, f'[{PROG}] {k}/{len(todo)} {res.info.label}: matched {c.matched}/'
-                           f'{c.solution_samples} (reference {c.reference_samples}), '
-                           f'{int(res.n_nan.sum())} NaN values excluded, {dt:.1f} s')
+    def said(i, res, dt):
+        done[i] = res
+        c = res.coverage
+        _say(progress, f'[{PROG}] {len(done)}/{len(todo)} {res.info.label}: matched {c.matched}/'
+                       f'{c.solution_samples} (reference {c.reference_samples}), '
+                       f'{int(res.n_nan.sum())} NaN values excluded, {dt:.1f} s')
+    if ref_info is not None and reuse:          # what the analyzers computed already: read here
+        for i, info in enumerate(todo):
+            t0 = time.perf_counter()
+            res = analyzer_result(info, ref_info, settings)
+            if res is not None:
+                said(i, res, time.perf_counter() - t0)
+    rest = [i for i in range(len(todo)) if i not in done]
+    if rest:
+        prepared = reference.get() if ref_info is not None else None    # once, before any fork
+        n = min(settings.workers or A.default_workers(), len(rest))
+        if n > 1:   # processes forked from this one (they inherit the prepared reference; the
+            global _FORKED      # errors are Python-bound: threads would share one core)
+            _FORKED = (settings, ref_info, prepared)
+            try:
+                with ProcessPoolExecutor(n, mp_context=multiprocessing.get_context('fork')) as ex:
+                    for i, (res, dt) in zip(rest, ex.map(_analyze_forked, [todo[i] for i in rest])):
+                        said(i, res, dt)
+            finally:
+                _FORKED = None
+        else:
+            for i in rest:
+                said(i, *_analyze_one(todo[i], settings, ref_info, prepared))
+    results = [done[i] for i in range(len(todo))]     # in the run order
     return results, ref_desc, group_ratios(results, settings.band)
+
+
+#: (settings, clean run, prepared reference) of the running :func:`analyze`, for its forked workers
+_FORKED = None
+
+
+def _analyze_one(info, settings, ref_info, prepared):
+    t0 = time.perf_counter()
+    if ref_info is None:
+        res = analyze_run(info, info.load('reference'), settings, workers=1)
+    else:
+        res = analyze_run(info, prepared, settings, ref_info, workers=1)
+    return res, time.perf_counter() - t0
+
+
+def _analyze_forked(info):
+    return _analyze_one(info, *_FORKED)
 
 
 # --- formatting ----------------------------------------------------------------------------------
@@ -740,7 +768,7 @@ def build_parser():
     p.add_argument('--adev-engine', choices=A.ENGINES, default='allantools',
                    help='allantools (default) or numba (same estimator, faster)')
     p.add_argument('--jobs', type=int, default=0, metavar='N',
-                   help='runs analysed in parallel threads (default 0 = the usable CPUs; the numbers '
+                   help='runs analysed in parallel processes (default 0 = the usable CPUs; the numbers '
                         'do not depend on it)')
     p.add_argument('--recompute', action='store_true',
                    help="compute every run's errors and ADEV, also those its analyzer computed already "

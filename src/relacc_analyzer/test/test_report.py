@@ -277,7 +277,7 @@ def test_errors_the_analyzer_computed_are_read_not_recomputed(experiment, tmp_pa
     computed = []
     real = report.analyze_run
     monkeypatch.setattr(report, 'analyze_run', lambda info, *a, **k: computed.append(info.path.name) or real(info, *a, **k))
-    args = [str(exp), '--adev-engine', 'numba', '--no-figures', '-q']
+    args = [str(exp), '--adev-engine', 'numba', '--no-figures', '-q', '--jobs', '1']   # counted in this process
     assert report.main(args + ['-o', str(tmp_path / 'read')]) == 0
     assert computed == []
     assert report.main(args + ['-o', str(tmp_path / 'computed'), '--recompute']) == 0
@@ -288,7 +288,7 @@ def test_errors_the_analyzer_computed_are_read_not_recomputed(experiment, tmp_pa
     assert s[('forward', 'gwn')]['nan_values_excluded'][3:6] == [3, 3, 3]
     assert s[('smoothed', 'gsf')]['grid_gap_rows'] == 100
     computed.clear()                    # the analyzer's engine and grid are not the report's: computed
-    assert report.main([str(exp), '--no-figures', '-q', '-o', str(tmp_path / 'a')]) == 0
+    assert report.main([str(exp), '--no-figures', '-q', '--jobs', '1', '-o', str(tmp_path / 'a')]) == 0
     assert report.main(args + ['--grid', 'decade', '-o', str(tmp_path / 'b')]) == 0
     assert len(computed) == 30
     computed.clear()                    # a clean run written after the analyzer's files: computed
