@@ -51,6 +51,7 @@ GPS_EPOCH_UNIX_NS = 315_964_800 * NS      # 1980-01-06 00:00:00 in unix time
 WEEK_NS = 604_800 * NS
 NAV_COLUMNS = 11                          # KF_GINS_Navresult.nav: week, sow, lat, lon, h, v NED, rpy
 R2D = 180.0 / math.pi
+ROOT = Path(__file__).resolve().parents[1]
 POLL_S = 0.005                            # /proc/<pid>/status VmHWM poll period of a timed run
 
 
@@ -233,7 +234,8 @@ def kf_rmse(out, facts):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     ap.add_argument('--kf-gins', required=True, help='the KF-GINS binary (built with its own CMake, Release)')
-    ap.add_argument('--bag', default='/work/f19/bags/bench-3600s', help='the bag (default %(default)s)')
+    ap.add_argument('--bag', help='the bag (default: bags/bench-3600s, the synthetic 60-min drive of '
+                                  'bench_chain.py and bench_experiment.py, made here when missing)')
     ap.add_argument('--repeat', type=int, default=2, help='runs of each, alternating (default 2)')
     ap.add_argument('--keep', action='store_true', help='keep the temporary directory')
     ap.add_argument('--convert-to', help=argparse.SUPPRESS)     # internal: the conversion process
@@ -241,6 +243,14 @@ def main():
     if a.convert_to:
         convert(Path(a.bag).resolve(), Path(a.convert_to))
         return
+    if a.bag is None:
+        a.bag = ROOT / 'bags' / 'bench-3600s'
+        if not (a.bag / 'metadata.yaml').is_file():
+            print(f'making {a.bag} ...', flush=True)
+            r = subprocess.run(['relacc-basebag', 'synthetic', '--duration', '3600', '--seed', '1', '--overwrite',
+                                '-o', str(a.bag), '-q'], capture_output=True, text=True)
+            if r.returncode:
+                raise SystemExit(f'relacc-basebag failed: {r.stderr.strip()}')
     kf = Path(a.kf_gins).resolve()
     if not (kf.is_file() and os.access(kf, os.X_OK)):
         raise SystemExit(f'--kf-gins {a.kf_gins}: not an executable file')
