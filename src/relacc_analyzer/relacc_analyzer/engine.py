@@ -229,10 +229,14 @@ class Engine:
                     break
                 f = next(ac)
                 t = by_future[f.key]
-                if f.status == 'finished':
-                    self._finish(out, t, 'ok', f.result(), on_done, progress)
+                # the result, waited for: a task that finished on a worker that died since is
+                # computed again (its status is no longer 'finished' here; CI saw ('failed', None))
+                try:
+                    value = f.result()
+                except Exception as exc:  # noqa: BLE001  the task's exception, KilledWorker, cancelled
+                    self._finish(out, t, 'failed', exc, on_done, progress)
                 else:
-                    self._finish(out, t, 'failed', f.exception(), on_done, progress)
+                    self._finish(out, t, 'ok', value, on_done, progress)
                 f.release()
             return out
         finally:
