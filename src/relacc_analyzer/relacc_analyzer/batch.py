@@ -303,9 +303,9 @@ def record_runs(data, chain, ap, o, st, k_ns, gyro, sols):
             for i in range(0, len(k_ns), RECORD_BATCH):
                 sl = slice(i, i + RECORD_BATCH)
                 ros = st.solution_to_ros(sol, gyro, sl)
-                # the arrays the messages are encoded from are what the core would decode from them
-                values = (k_ns[sl], o['map_frame'], np.hstack([ros[f] for f in ODOMETRY_VALUES]))
-                core.on_solutions(k, enc.encode(k_ns[sl], **{f: ros[f] for f in fields}).rows, values)
+                b = enc.encode(k_ns[sl], **{f: ros[f] for f in fields})
+                # the messages' rows with the values the core would decode from them
+                core.on_solutions(k, b.rows, (b.stamp_ns, b.frame_id, b.get(*ODOMETRY_VALUES)))
                 core.compute_pending()
             published[topic] = len(k_ns)
     except (AnalyzerError, NavErrorsError) as exc:
