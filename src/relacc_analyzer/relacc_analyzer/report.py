@@ -415,8 +415,10 @@ def analyze(paths, settings, progress=True, reuse=True):
     if rest:
         prepared = reference.get() if ref_info is not None else None    # once, before any fork
         n = min(settings.workers or A.default_workers(), len(rest))
-        if n > 1:   # processes forked from this one (they inherit the prepared reference; the
-            global _FORKED      # errors are Python-bound: threads would share one core)
+        if n > 1:
+            # processes forked from this one: they inherit the prepared reference (the errors are
+            # Python-bound: threads would share one core)
+            global _FORKED
             _FORKED = (settings, ref_info, prepared)
             try:
                 with ProcessPoolExecutor(n, mp_context=multiprocessing.get_context('fork')) as ex:
