@@ -112,3 +112,17 @@ def test_bad_input_is_one_line(bag, tmp_path, args, message):
                        capture_output=True, text=True)
     assert r.returncode == 1 and re.match(message, r.stderr), r.stderr
     assert not list((tmp_path / 'x').glob('*.f64')) if (tmp_path / 'x').exists() else True
+
+
+def test_imu_streams_through_while_the_bag_is_read(bag, tmp_path, monkeypatch):
+    """The first fixes are read before the first IMU block is sent (blocks of more than a chunk, as
+    on a real bag): the lever arm is decided as soon as both frames are known, so the IMU samples
+    go to the filter as they come (at most a block and two chunks held) instead of all waiting in
+    memory for the end of the bag; same numbers."""
+    monkeypatch.setattr(S, 'IMU_BLOCK', 1500)     # the bag's chunks hold ~950 IMU samples each
+    out = tmp_path / 'sol'
+    doc = S.solve(bag, out, {'grade': 'tactical'}, {})
+    assert doc['samples'] == 4000 and doc['lever_arm_source'].startswith('tf ')
+    assert 1500 <= doc['imu_held_max'] <= 1500 + 2 * 951 < doc['samples'], doc['imu_held_max']
+    f_ref, s_ref, *_ = reference(bag, doc['parameters'])
+    assert same(np.load(out / 'forward.npy'), f_ref) and same(np.load(out / 'smoothed.npy'), s_ref)

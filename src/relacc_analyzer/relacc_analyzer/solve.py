@@ -13,7 +13,8 @@ as batch mode's clean chain: tested bit for bit), as files instead of topics:
   without loading them.
 - ``OUT/sensors.npy``: the IMU error estimates at every covariance epoch (:data:`SENSORS_DTYPE`).
 - ``OUT/solution.json``: the bag, the parameters, the counts (received = processed + rejected by
-  reason), the lever arm and datum with their sources, timings.
+  reason), the lever arm and datum with their sources, timings, ``imu_held_max``: the most IMU
+  samples waiting in memory at once for the next fix or the lever arm (a few blocks of IMU_BLOCK).
 
 Parameters are ekf_node's (``--params-file`` a node parameter file, ``-p`` as ``--ros-args -p``)
 plus the player's topic and window keys (imu_topic, gnss_topic, reference_topic, start, end).
@@ -159,19 +160,23 @@ def _bag_rate(reader, topic):
 
 
 def _reader_thread(reader, topics, plan, out_q, stop):
-    """Read and decode the bag's IMU and GNSS messages in order; IMU in blocks of at least
-    IMU_BLOCK samples (fewer filter calls), each sent after the fixes read before its end."""
+    """Read and decode the bag's IMU and GNSS messages in order; sends ``('block', fixes, IMU
+    arrays..., frame_id)``: the fixes read so far and at least IMU_BLOCK IMU samples (few items:
+    each hand-over between the threads can wait a GIL switch interval)."""
     from gnss_ins_ekf import wire
     from gnss_ins_ekf.contract import IMU
     imu_t = plan.roles['imu']
     fields = ('angular_velocity', 'linear_acceleration', 'orientation', 'orientation_covariance')
-    pend = []
+    pend, fixes = [], []
 
     def flush():
         if pend:
             cat = [np.concatenate([b[i] for b in pend]) if len(pend) > 1 else pend[0][i] for i in range(5)]
-            out_q.put(('imu', *cat, pend[0][5]))
-            pend.clear()
+            out_q.put(('block', list(fixes), *cat, pend[0][5]))
+        elif fixes:
+            out_q.put(('block', list(fixes)))
+        pend.clear()
+        fixes.clear()
     try:
         n = 0
         for topic, msgtype, _ts, raws in reader.message_blocks(topics, plan.start_ns, plan.stop_ns):
@@ -186,7 +191,7 @@ def _reader_thread(reader, topics, plan, out_q, stop):
                     flush()
                     n = 0
             else:
-                out_q.put(('gnss', [_fix(reader, msgtype, raw) for raw in raws]))
+                fixes.extend(_fix(reader, msgtype, raw) for raw in raws)
         flush()
         out_q.put(('end',))
     except BaseException as exc:  # noqa: BLE001  handed to the main thread
@@ -211,7 +216,8 @@ def _feed(st, held, bound):
 
 
 def forward(reader, plan, o, init_mode, spill, prefetch_fixes=False, log=None):
-    """Run the forward filter over the bag; returns the EkfStream after ``finish``."""
+    """Run the forward filter over the bag; returns the EkfStream after ``finish`` and the most IMU
+    samples held at once (waiting for the lever arm or the next fix)."""
     from gnss_ins_ekf.ekf_params import make_initialiser
     from gnss_ins_ekf.stream import EkfStream
     from .batch import _odometry_values
@@ -229,7 +235,7 @@ def forward(reader, plan, o, init_mode, spill, prefetch_fixes=False, log=None):
             st.add_reference(int(ns[0]), tuple(v[0, 0:3]), tuple(v[0, 3:7]), tuple(v[0, 7:10]))
             break
         st.reference_complete()
-    state = {'imu_frame': None, 'gnss_frame': None, 'fixes': 0}
+    state = {'imu_frame': None, 'gnss_frame': None, 'fixes': 0, 'held_max': 0}
 
     def lever(final=False):
         if st.lever_pending and state['imu_frame'] is not None and (state['gnss_frame'] is not None or final):
@@ -260,7 +266,7 @@ def forward(reader, plan, o, init_mode, spill, prefetch_fixes=False, log=None):
     th.start()
     held = []
     try:
-        _run(st, q, held, state, add_fixes, lever, gnss_t)
+        _run(st, q, held, state, add_fixes, lever)
     except BaseException:
         if st.filter is not None:
             st.filter.discard_spill()
@@ -284,10 +290,10 @@ def forward(reader, plan, o, init_mode, spill, prefetch_fixes=False, log=None):
         if st.filter is not None:
             st.filter.discard_spill()
         raise
-    return st
+    return st, state['held_max']
 
 
-def _run(st, q, held, state, add_fixes, lever, gnss_t):
+def _run(st, q, held, state, add_fixes, lever):
     """The filter's side of the pass: blocks from the reader thread until its end."""
     while True:
         item = q.get()
@@ -295,14 +301,13 @@ def _run(st, q, held, state, add_fixes, lever, gnss_t):
             return
         if item[0] == 'error':
             raise item[1]
-        if item[0] == 'gnss':
-            add_fixes(item[1])
-        else:
+        add_fixes(item[1])
+        if len(item) > 2:
             if state['imu_frame'] is None:
-                state['imu_frame'] = item[6]
-                if not gnss_t:
-                    lever(final=True)
-            held.append(item[1:])
+                state['imu_frame'] = item[7]
+                lever(final=st.gnss_done)        # no more fixes can name the antenna's frame
+            held.append(item[2:])
+            state['held_max'] = max(state['held_max'], sum(h[0].shape[0] for h in held))
         if not st.lever_pending:
             _feed(st, held, None if st.gnss_done else st.gnss_wm)
 
@@ -353,11 +358,11 @@ def solve(bag, out, ekf_params=None, player_params=None, smooth=True, workers=No
         t_plan = time.monotonic()
         try:
             try:
-                st = forward(reader, plan, o, init, out)
+                st, held_max = forward(reader, plan, o, init, out)
                 how = 'one pass'
             except _LateFix:
                 say('a GNSS fix came after IMU samples past its stamp: reading the fixes first (second pass)')
-                st = forward(reader, plan, o, init, out, prefetch_fixes=True)
+                st, held_max = forward(reader, plan, o, init, out, prefetch_fixes=True)
                 how = 'fixes first'
         except BagError as exc:
             raise SolveError(str(exc)) from None
@@ -402,9 +407,9 @@ def solve(bag, out, ekf_params=None, player_params=None, smooth=True, workers=No
            'sensors': 'per covariance epoch: gyro bias [rad/s] (3), accel bias [m/s^2] (3), gyro scale '
                       'factor [-] (3), accel scale factor [-] (3)',
            'datum_deg': list(plan.datum), 'datum_source': plan.datum_source,
-           'lever_arm_frd_m': list(st.config.lever_arm), 'lever_arm_source': st.lever_arm_source,
+           'lever_arm_frd_m': [float(x) for x in st.config.lever_arm], 'lever_arm_source': st.lever_arm_source,
            'init': init, 'grade': o['imu_model'].name, 'imu_rate_hz': o['config'].imu_rate,
-           'counts': counts, 'read': how,
+           'counts': counts, 'read': how, 'imu_held_max': held_max,
            'timing_s': {'plan': round(t_plan - t0, 3), 'forward': round(t_fwd - t_plan, 3),
                         'smooth_and_write': round(t_end - t_fwd, 3), 'total': round(t_end - t0, 3)},
            'parameters': {k: v for k, v in p.items()}}
