@@ -523,8 +523,34 @@ class EkfConfig:
         """Chi-square (3 dof) NIS threshold of ``gate_probability`` (inf when 1)."""
         if self.gate_probability >= 1.0:
             return math.inf
-        from scipy.special import chdtri     # = scipy.stats.chi2.ppf(p, 3), without importing scipy.stats (1-5 s)
-        return float(chdtri(3, 1.0 - self.gate_probability))
+        return chi2_3dof_isf(1.0 - self.gate_probability)
+
+
+def chi2_3dof_isf(q):
+    """The ``x`` with ``P(chi-square, 3 dof > x) = q`` for ``0 < q < 1`` (scipy's ``chdtri(3, q)``
+    within 1e-13 relative for q <= 0.5, without importing scipy.special: 26 MB and 0.1 s).
+
+    With ``y = sqrt(x / 2)`` the survival function is ``erfc(y) + 2 y exp(-y^2) / sqrt(pi)``, its
+    derivative ``-4 y^2 exp(-y^2) / sqrt(pi)``: Newton steps kept inside a shrinking bracket."""
+    if not 0.0 < q < 1.0:
+        raise ValueError(f'chi2_3dof_isf: q must be in (0, 1), got {q!r}')
+    c = 2.0 / math.sqrt(math.pi)
+    lo, hi, y = 0.0, 30.0, 1.5
+    for _ in range(200):
+        e = math.exp(-y * y)
+        f = math.erfc(y) + c * y * e - q
+        if f > 0.0:
+            lo = y
+        else:
+            hi = y
+        d = -2.0 * c * y * y * e
+        yn = y - f / d if d != 0.0 else 0.5 * (lo + hi)
+        if not lo < yn < hi:
+            yn = 0.5 * (lo + hi)
+        if yn == y:
+            break
+        y = yn
+    return 2.0 * y * y
 
 
 @dataclasses.dataclass(frozen=True)

@@ -35,6 +35,21 @@ def test_gate_threshold_is_the_chi2_quantile():
     assert ekf.EkfConfig(gate_probability=1.0).gate_threshold == math.inf
 
 
+def test_chi2_3dof_isf_against_scipy():
+    from scipy.special import chdtri
+    rng = np.random.default_rng(7)
+    q = np.concatenate([rng.uniform(0.0, 0.5, 3000), 10.0 ** -rng.uniform(0.3, 14.0, 3000)])
+    ours = np.array([ekf.chi2_3dof_isf(float(v)) for v in q])
+    assert np.max(np.abs(ours / chdtri(3, q) - 1.0)) < 1e-13
+    # the gate probabilities of the shipped parameter files: the same threshold to the bit
+    for p in (0.9999, 0.999):
+        assert ekf.EkfConfig(gate_probability=p).gate_threshold == float(chdtri(3, 1.0 - p))
+    # in (0, 1): a clear error
+    for bad in (0.0, 1.0):
+        with pytest.raises(ValueError, match='chi2_3dof_isf'):
+            ekf.chi2_3dof_isf(bad)
+
+
 def test_imu_model_table3_units():
     m = ImuModel.table3('tactical')
     # 1 deg/h, 0.04 deg/sqrt(h), 500 mGal, 0.05 m/s/sqrt(h), 300 ppm
