@@ -235,7 +235,7 @@ def test_config_errors_are_one_line(tmp_path):
            ({'colour': 'red'}, 'unknown key'), ({'seed': -1}, 'seed'),
            ({'domains': [5, 300]}, 'domains'), ({'report': {'band': [1.0, 0.1]}}, 'band'),
            ({'seed_policy': 'random'}, 'seed_policy'), ({'player': {'rate': -1}}, 'player.rate'),
-           ({'include_floor': 'yes'}, 'include_floor')]
+           ({'include_floor': 'yes'}, 'include_floor'), ({'analyzer': {'record': 'some'}}, 'analyzer.record')]
     for doc, what in bad:
         p = tmp_path / 'c.yaml'
         p.write_text(yaml.safe_dump(doc))
@@ -616,3 +616,21 @@ def test_paired_gnss_decisions_in_batch(tmp_path):
     assert all('rejected_shared' not in c['rejected_by_reason'] for c in own.values())
     # on this drive the MEMS filters' own gates let outliers through that the clean chain rejected
     assert own['mems-all']['processed'] > own['navigation-none']['processed'] == clean['processed']
+
+
+def test_analyzer_record_none_in_batch_writes_no_mcap_and_the_same_tables(short_bag, tmp_path):
+    """analyzer.record none: no run gets an MCAP file (the report computes every run's errors from
+    its solution.npz); every table and every solution equal the default's (first_seed)."""
+    out = {}
+    for record in ('first_seed', 'none'):
+        cfg = write_cfg(tmp_path / f'{record}.yaml', classes=['gwn', 'all'], analyzer={'record': record})
+        r = run([short_bag, '-c', cfg, '-o', tmp_path / record, '--batch', '-q'], os.environ)
+        assert r.returncode == 0, r.stderr[-3000:] + r.stdout[-3000:]
+        out[record] = tmp_path / record
+    assert len(list((out['first_seed'] / 'runs').glob('*/*.mcap'))) == 8
+    assert not list((out['none'] / 'runs').glob('*/*.mcap'))
+    for name in ('ratios.csv', 'rmse.csv', 'budget.csv'):
+        assert (out['none'] / name).read_text() == (out['first_seed'] / name).read_text(), name
+    for d in (out['first_seed'] / 'runs').iterdir():
+        with np.load(d / 'solution.npz') as a, np.load(out['none'] / 'runs' / d.name / 'solution.npz') as b:
+            assert all(np.array_equal(a[k], b[k]) for k in a.files), d.name

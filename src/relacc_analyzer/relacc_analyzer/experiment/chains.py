@@ -164,13 +164,18 @@ def clean_chain_name(cfg):
     return f'{load_grade(cfg["reference_grade"]).name}-none'
 
 
+def records(record, seed_index):
+    """Whether a run of Monte Carlo replicate ``seed_index`` gets an MCAP file (``analyzer.record``)."""
+    return record == 'all' or record == 'first_seed' and seed_index == 0
+
+
 def analyzer_params(chain, cfg, facts, runs_dir):
     """analyzer_node parameters of a chain.  ``analyzer.reference`` clean (default): the clean chain
     records against the bag's reference (if any), every other chain against the clean chain's
     smoothed run (``reference:=run``, the paper's reference), so that each MCAP file holds the error
     the chain's class causes; bag / auto / none as the node's ``reference``.  ``analyzer.record``
-    first_seed (default): no MCAP file for Monte Carlo replicates k > 0 (their run directories only);
-    all: every run."""
+    (:func:`records`) first_seed (default): no MCAP file for Monte Carlo replicates k > 0 (their run
+    directories only); all: every run; none: no run."""
     an = cfg['analyzer']
     bag_ref = use_bag_reference(cfg, facts)
     p = {'error_class': chain.error_class, 'grade': chain.grade, 'filter_grade': chain.filter_grade,
@@ -180,7 +185,7 @@ def analyzer_params(chain, cfg, facts, runs_dir):
          'solution_topics': [contract.EKF_ODOMETRY, contract.EKF_SMOOTHED],
          'solution_modes': ['forward', 'smoothed'],
          'reference': 'bag' if bag_ref else 'none', 'reference_topic': contract.REFERENCE_ODOMETRY,
-         'record': an.get('record', 'first_seed') == 'all' or chain.seed_index == 0,
+         'record': records(an.get('record', 'first_seed'), chain.seed_index),
          'compression': an.get('compression', 'zstd'), 'adev_engine': an.get('adev_engine', 'numba')}
     if cfg['include_clean'] and an.get('reference') == 'clean' and chain.error_class != 'none':
         p.update(reference='run', reference_run=str(clean_run_dir(cfg, runs_dir).resolve()))

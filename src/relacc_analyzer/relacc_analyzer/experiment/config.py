@@ -12,6 +12,7 @@ from .errors import ExperimentError
 
 SINGLE_CLASSES = ('abias', 'asf', 'awn', 'gbias', 'gsf', 'gwn', 'all')
 SEED_POLICIES = ('common', 'per_grade')
+RECORD_CHOICES = ('first_seed', 'all', 'none')   # analyzer.record: which runs get an MCAP file
 
 #: the configuration keys and their defaults (config/experiment.yaml documents each)
 DEFAULTS = {
@@ -175,8 +176,8 @@ def validate_config(cfg, where):
     ref = cfg['analyzer'].get('reference', 'auto')
     if ref not in ('clean', 'auto', 'bag', 'none'):
         bad(f'analyzer.reference {ref!r} is not one of clean, auto, bag, none')
-    if cfg['analyzer'].get('record', 'first_seed') not in ('first_seed', 'all'):
-        bad(f'analyzer.record {cfg["analyzer"].get("record")!r} is not one of first_seed, all')
+    if cfg['analyzer'].get('record', 'first_seed') not in RECORD_CHOICES:
+        bad(f'analyzer.record {cfg["analyzer"].get("record")!r} is not one of {", ".join(RECORD_CHOICES)}')
     rep = cfg['report']
     band = rep.get('band')
     if not (isinstance(band, list) and len(band) == 2 and all(isinstance(x, (int, float)) for x in band)
