@@ -388,8 +388,9 @@ def decoded_bag(bag, player_cfg, playback=None):
 
 
 def public_facts(facts):
-    """The facts a chain needs (what is sent to a worker: no plan, no stamp arrays)."""
-    return {k: v for k, v in facts.items() if not k.startswith('_')}
+    """The facts a chain needs (what is sent to a worker): the player's plan of the bag (under 1 kB:
+    a worker does not scan the bag again, 3 s for 60 min) but no stamp arrays."""
+    return {k: v for k, v in facts.items() if not k.startswith('_') or k == '_plan'}
 
 
 def experiment_chain(chain, cfg, facts, out, exact_stream, *_deps):
