@@ -186,7 +186,7 @@ def _run_node(args):
         return _NodeRun(node, log, rosio, o, Imu, NavSatFix, Odometry, deserialize_message).run()
     finally:
         core_log.removeHandler(handler)
-        node.destroy_node()
+        rosio.destroy_node(node)
 
 
 def publish_all(stream_pub, messages):

@@ -27,6 +27,7 @@ import json
 import os
 import signal
 import sys
+import threading
 import time
 from collections import defaultdict
 from typing import Any, Callable, Iterable, Sequence
@@ -48,7 +49,7 @@ __all__ = [
     'NodeError', 'RawIntake', 'Housekeeper', 'eos_topic', 'data_qos', 'message_class', 'StreamPublisher', 'EosTracker',
     'wait_for_subscribers', 'wait_acked', 'Counts', 'run_node', 'ros_args_split', 'make_executor', 'spin_until',
     'ns_to_stamp', 'stamp_to_ns', 'make_datum_msg', 'datum_from_msg', 'declare_parameters',
-    'write_summary', 'outcome', 'memory',
+    'write_summary', 'outcome', 'memory', 'bounded_teardown', 'destroy_node',
 ]
 
 #: every data topic: lossless, ordered (a fast publisher is throttled to the slowest subscriber)
@@ -315,7 +316,7 @@ class RawIntake:
     def destroy(self) -> None:
         self._subs.clear()
         self._waitset = None
-        self.node.destroy_node()
+        destroy_node(self.node)
 
 
 class EosTracker:
@@ -554,12 +555,61 @@ def run_node(name: str, body: Callable[[], int | None], args: Sequence[str] | No
         else:
             raise
     finally:
-        try:
-            rclpy.try_shutdown()
-        except Exception:  # noqa: BLE001
-            pass
+        with bounded_teardown(name, 'rclpy shutdown', code=code if sys.exc_info()[0] is None else 1):
+            try:
+                rclpy.try_shutdown()
+            except Exception:  # noqa: BLE001
+                pass
         signal.signal(signal.SIGTERM, old_term)
     return code
+
+
+#: how long a node's teardown (destroying the node, shutting rclpy down) may take: by then every
+#: message is delivered and acknowledged and every file written, so a teardown still running
+#: after this is a deadlock in the middleware (seen once: a player that had logged "done" never
+#: exited) and the process leaves with the status it had
+TEARDOWN_TIMEOUT_S = 30.0
+
+
+class bounded_teardown:
+    """``with bounded_teardown(name, what):`` -- if the block has not returned after
+    ``timeout_s``, print ``<name>: warning: <what> did not return within T s ...`` on stderr and end
+    the process (``os._exit``) with ``code``: 0, or 1 when an exception is on its way out (the
+    block runs in a ``finally``)."""
+
+    def __init__(self, name: str, what: str, code: int | None = None, timeout_s: float | None = None):
+        self.name, self.what = name, what
+        self.code = (1 if sys.exc_info()[0] is not None else 0) if code is None else int(code)
+        self.timeout_s = TEARDOWN_TIMEOUT_S if timeout_s is None else float(timeout_s)
+        self._timer = None
+
+    def _fire(self):
+        try:
+            sys.stdout.flush()
+        except Exception:  # noqa: BLE001
+            pass
+        try:
+            print(f'{self.name}: warning: {self.what} did not return within {self.timeout_s:g} s (a '
+                  f'middleware teardown deadlock; the work was done): exiting with status {self.code}',
+                  file=sys.stderr, flush=True)
+        finally:
+            os._exit(self.code)
+
+    def __enter__(self):
+        self._timer = threading.Timer(self.timeout_s, self._fire)
+        self._timer.daemon = True
+        self._timer.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._timer.cancel()
+        return False
+
+
+def destroy_node(node, name: str | None = None) -> None:
+    """``node.destroy_node()`` within :class:`bounded_teardown` (the nodes' last step)."""
+    with bounded_teardown(name or node.get_name(), 'destroying the node'):
+        node.destroy_node()
 
 
 #: the ``--params-file`` arguments of the node run by :func:`run_node` (named in error messages)

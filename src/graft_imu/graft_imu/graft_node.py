@@ -227,7 +227,7 @@ def _run(args) -> int:
             say(f'summary: {core.counts_line(state.get("in_name") or p.get("input_topic"))}')
         if intake is not None:
             intake.destroy()
-        node.destroy_node()
+        rosio.destroy_node(node)
         if late is not None:
             raise late
 

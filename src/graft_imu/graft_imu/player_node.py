@@ -94,27 +94,33 @@ def _play(args) -> int | None:
             p['summary_file'] = ''
             raise rosio.NodeError(f'parameter summary_file: {sf}: directory does not exist', code=2)
         try:
-            with BagReader(p['bag']) as reader:
+            reader = BagReader(p['bag'])
+            try:
                 return _run(node, log, rosio, reader, p, books)
+            finally:
+                with rosio.bounded_teardown('player_node', 'closing the bag'):
+                    reader.close()
         except PlanError as err:
             raise rosio.NodeError(str(err)) from None
     except BaseException as err:
         failure = err
         raise
     finally:
-        node.destroy_node()
-        if p.get('summary_file'):
-            status, message = rosio.outcome(failure)
-            doc = {'node': 'player', 'read': books['read'],
-                   'published': {sp.topic: sp.count for sp in books['streams'].values()},
-                   'status': status, 'message': message}
-            try:
-                rosio.write_summary(p['summary_file'], doc)
-            except OSError as err:
-                text = f'{p["summary_file"]}: cannot write the summary file: {err.strerror or err}'
-                if failure is None:
-                    raise rosio.NodeError(text) from None
-                print(f'player_node: error: {text}', file=sys.stderr, flush=True)
+        try:
+            if p.get('summary_file'):       # before the node goes (its teardown is DDS's)
+                status, message = rosio.outcome(failure)
+                doc = {'node': 'player', 'read': books['read'],
+                       'published': {sp.topic: sp.count for sp in books['streams'].values()},
+                       'status': status, 'message': message}
+                try:
+                    rosio.write_summary(p['summary_file'], doc)
+                except OSError as err:
+                    text = f'{p["summary_file"]}: cannot write the summary file: {err.strerror or err}'
+                    if failure is None:
+                        raise rosio.NodeError(text) from None
+                    print(f'player_node: error: {text}', file=sys.stderr, flush=True)
+        finally:
+            rosio.destroy_node(node)
 
 
 def _run(node, log, rosio, reader: BagReader, p: dict, books: dict) -> int:

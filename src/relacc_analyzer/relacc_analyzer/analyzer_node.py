@@ -214,7 +214,7 @@ def _run(args) -> int:
     finally:
         if core is not None and core.opened and not core.finished:
             core.finish(False)                      # an unexpected error: keep what was received
-        node.destroy_node()
+        rosio.destroy_node(node)
 
 
 def _spin(node, rosio, core: AnalyzerCore, tracker, stop, cfg, log, intake, after_take) -> bool:

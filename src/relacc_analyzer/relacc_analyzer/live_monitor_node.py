@@ -161,7 +161,7 @@ def _run(args) -> int:
         finally:
             ex.shutdown()
     finally:
-        node.destroy_node()
+        rosio.destroy_node(node)
 
 
 def main(args=None) -> int:
