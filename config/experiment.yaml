@@ -79,8 +79,9 @@ ekf: {}
 # none = record the solutions only.  The report's errors are always against the smoothed clean run.
 # record: first_seed = no MCAP file for Monte Carlo replicates k > 0 (31 MB per 10-min run;
 # their run directories are complete); all = every run; none = no MCAP file at all (the report
-# computes every run's errors; in batch mode on the 60-min drive 2 min 38 s against 5 min 14 s).  Other analyzer_node parameters may be
-# given, except those the experiment sets per chain (output_dir, error_class, grade, seed, solution topics, ...).
+# computes every run's errors; batch mode, 60-min drive, back to back: 4 min 13 s against
+# 11 min 50 s).  Other analyzer_node parameters may be given, except those the experiment sets
+# per chain (output_dir, error_class, grade, seed, solution topics, ...).
 analyzer:
   reference: clean
   record: first_seed
