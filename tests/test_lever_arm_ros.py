@@ -83,3 +83,16 @@ def test_no_transform_is_zero_with_a_warning(bags, launch, tmp_path):
     print(f'horizontal RMSE smoothed without the lever arm: {1000 * e:.1f} mm, fixes rejected '
           f'{s["counts"]["gnss"]["rejected"]}')
     assert e > 0.05
+
+
+def test_a_tf_static_publisher_without_the_transform_is_waited_for_longer(bags, launch, tmp_path):
+    """/tf_static has a publisher but not the IMU -> antenna transform (a robot's other static
+    transforms): the node waits 5 x discovery_wait for its latched message (it may be late on a
+    loaded machine), then zero with the warning naming the wait and the publisher."""
+    _with_tf, no_tf, _truth = bags
+    tf = launch.helper('tf', 'tf_static_publisher.py', 'base_link', 'camera_link', '--timeout', str(TIMEOUT))
+    assert tf.wait_log('published', TIMEOUT), launch.logs()
+    _p, nerr, s, _out = run_chain(launch, tmp_path, no_tf, ['discovery_wait:=0.5'])
+    assert s['lever_arm'] == {'frd': [0.0, 0.0, 0.0], 'source': 'default zero'}
+    assert ("on /tf_static within 2.5 s of the first fix (discovery_wait x 5: 1 publisher(s) on /tf_static)"
+            in nerr), nerr[-3000:]

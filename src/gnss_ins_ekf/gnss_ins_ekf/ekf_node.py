@@ -45,6 +45,8 @@ from .params import ConfigError
 from .stream import EkfStream, ImuSample, StreamError, counts_line, warm_up, write_gnss_decisions
 
 NODE_NAME = 'ekf'
+#: a /tf_static publisher is known but no transform arrived yet: wait this many discovery_wait
+TF_PUBLISHER_WAIT = 5.0
 
 USAGE = """\
 usage: ekf_node --ros-args [--params-file ekf_node.yaml] [-p NAME:=VALUE ...] [-r FROM:=TO ...]
@@ -63,7 +65,8 @@ parameters (defaults in config/ekf_node.yaml):
   lever_arm             IMU -> antenna [m], FRD; unset ([], default): the transform from the IMU
                         frame_id to the NavSatFix frame_id on /tf_static (as navsat_transform
                         takes its GPS offset), else 0 with a warning once discovery_wait s passed
-                        after the first fix; the log says which source was used
+                        after the first fix (5 x discovery_wait when /tf_static has a publisher
+                        whose message has not arrived); the log says which source was used
   imu_rate, gap_factor, cov_rate, gnss_sigma_ned, gate_probability, init_pos_std,
   init_vel_std, init_att_std, init_sensor_std_scale   filter parameters (config/ekf.yaml)
   smooth                run the RTS smoother and publish /ekf/smoothed (default true)
@@ -300,8 +303,13 @@ class _NodeRun:
                 st.decide_lever_arm(self.tf, self.imu_frame, '', final=True, why=' (no GNSS fix received)')
             return
         waited = time.monotonic() - self.t_first_fix
-        st.decide_lever_arm(self.tf, self.imu_frame, self.gnss_frame, final=waited >= o['discovery_wait'],
-                            why=f' within {o["discovery_wait"]:g} s of the first fix (discovery_wait)')
+        # a /tf_static publisher is known but its latched message has not arrived (a loaded
+        # machine): wait up to TF_PUBLISHER_WAIT x discovery_wait; without a publisher, discovery_wait
+        pubs = self.node.count_publishers(self.tf_topic)
+        bound = o['discovery_wait'] * (TF_PUBLISHER_WAIT if pubs else 1.0)
+        st.decide_lever_arm(self.tf, self.imu_frame, self.gnss_frame, final=waited >= bound,
+                            why=f' within {bound:g} s of the first fix (discovery_wait'
+                                f'{f" x {TF_PUBLISHER_WAIT:g}: {pubs} publisher(s) on /tf_static" if pubs else ""})')
 
     def on_datum(self, m):
         try:
