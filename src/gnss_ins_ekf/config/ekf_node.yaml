@@ -17,7 +17,8 @@
     # ---- filter (config/ekf.yaml) -----------------------------------------------------------------
     # lever arm IMU -> GNSS antenna [m], FRD; [] = from /tf_static: the transform from the IMU
     # messages' frame_id to the NavSatFix frame_id (REP-103: its translation is FLU), else 0 with a
-    # warning once discovery_wait s passed after the first fix (fixes wait for the decision)
+    # warning once discovery_wait s passed after the first fix (5 x discovery_wait when /tf_static
+    # has a publisher whose message has not arrived; fixes wait for the decision)
     lever_arm: []
     # nominal IMU rate [Hz]: the first sample's interval, and gap detection (an interval longer than
     # gap_factor / imu_rate is a gap: reported, propagated with its actual length)
