@@ -555,7 +555,7 @@ def run_node(name: str, body: Callable[[], int | None], args: Sequence[str] | No
         else:
             raise
     finally:
-        with bounded_teardown(name, 'rclpy shutdown', code=code if sys.exc_info()[0] is None else 1):
+        with bounded_teardown(name, 'rclpy shutdown', code):
             try:
                 rclpy.try_shutdown()
             except Exception:  # noqa: BLE001
@@ -574,12 +574,12 @@ TEARDOWN_TIMEOUT_S = 30.0
 class bounded_teardown:
     """``with bounded_teardown(name, what):`` -- if the block has not returned after
     ``timeout_s``, print ``<name>: warning: <what> did not return within T s ...`` on stderr and end
-    the process (``os._exit``) with ``code``: 0, or 1 when an exception is on its way out (the
-    block runs in a ``finally``)."""
+    the process (``os._exit``) with ``code`` (default 0), or 1 when an exception is on its way out
+    (the block runs in a ``finally``)."""
 
-    def __init__(self, name: str, what: str, code: int | None = None, timeout_s: float | None = None):
+    def __init__(self, name: str, what: str, code: int = 0, timeout_s: float | None = None):
         self.name, self.what = name, what
-        self.code = (1 if sys.exc_info()[0] is not None else 0) if code is None else int(code)
+        self.code = 1 if sys.exc_info()[0] is not None else int(code)
         self.timeout_s = TEARDOWN_TIMEOUT_S if timeout_s is None else float(timeout_s)
         self._timer = None
 
