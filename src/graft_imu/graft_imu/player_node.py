@@ -61,7 +61,7 @@ parameters:
                       subscription) matched: latched messages reach only subscriptions matched
                       while the player lives (default 30)
   min_subscribers_datum  /datum subscriptions to wait for (bounded by eos_wait) before the end of
-                      stream; -1 = one when GNSS or reference have subscribers (default).  Set it to
+                      stream, counted as they match (one that took the datum and left counts); -1 = one when GNSS or reference have subscribers (default).  Set it to
                       the number of datum consumers (e.g. EKF + analyzer = 2) when one of them reads
                       no GNSS or reference itself: else it may match after the player exited
   allow_backwards     header stamps going backwards within a topic are a fatal error found before
@@ -156,7 +156,15 @@ def _run(node, log, rosio, reader: BagReader, p: dict, books: dict) -> int:
             log.info(f'{bag_topic} [{msgtype}] -> {sp.topic}: {n} messages')
         else:
             log.info(f'{sp.topic}: no messages in the bag')
-    datum_pub = node.create_publisher(NavSatFix, DATUM_TOPIC, rosio.LATCHED_QOS)
+    # /datum readers counted as they match, also one that took the datum and left already (a
+    # poll of the current count misses a reader that lives a few ms: seen on a loaded machine)
+    from rclpy.event_handler import PublisherEventCallbacks
+    datum_matched = [0]
+
+    def on_datum_matched(info):
+        datum_matched[0] = max(datum_matched[0], info.total_count)
+    datum_pub = node.create_publisher(NavSatFix, DATUM_TOPIC, rosio.LATCHED_QOS,
+                                      event_callbacks=PublisherEventCallbacks(matched=on_datum_matched))
     datum_msg = plan.datum_raw if plan.datum_raw is not None else rosio.make_datum_msg(
         *plan.datum, stamp_ns=plan.first_ns or 0)
     datum_pub.publish(datum_msg)
@@ -246,13 +254,12 @@ def _run(node, log, rosio, reader: BagReader, p: dict, books: dict) -> int:
         need = int(p['min_subscribers_datum'])
         if need < 0:
             need = 1 if any(sp.subscription_count() for sp in geo) else 0
-        if datum_pub.get_subscription_count() < need:
+        if max(datum_matched[0], datum_pub.get_subscription_count()) < need:
             out.append(datum_pub.topic_name)
         return out
-    deadline = time.monotonic() + max(float(p['eos_wait']), 0.0)
-    while unmatched() and time.monotonic() < deadline:
-        time.sleep(0.02)
-    if unmatched():
+    # spinning delivers the /datum match events
+    if not rosio.spin_until(node, lambda: not unmatched(), timeout_s=max(float(p['eos_wait']), 0.0),
+                            period_s=0.02):
         log.warning(f'after {p["eos_wait"]:g} s still no subscription on {", ".join(unmatched())} '
                     'for every data subscriber: those consumers will not see it')
     for sp in streams.values():
