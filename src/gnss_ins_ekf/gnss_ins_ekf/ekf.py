@@ -249,7 +249,7 @@ def _write_out(row, ti, x, fs, dthc, dvc, dt):
 
 
 @njit(cache=True)
-def _step(x, sens, phi, fs, cfg, c, th, dv, h, fn, decay, tmp9):
+def _step(x, sens, phi, fs, cfg, c, th, dv, h, fn, decay):
     """One mechanization step over ``h`` with the compensated increments ``th``, ``dv`` and its
     factor of the transition matrix; ``c`` receives C_nb of the new attitude."""
     sd.ins_step_nb(x, th, dv, h)
@@ -257,7 +257,7 @@ def _step(x, sens, phi, fs, cfg, c, th, dv, h, fn, decay, tmp9):
     build_fdt(x[0], x[2], x[3], x[4], x[5], c, th, dv, h, sens, fn)
     for d in range(12):
         decay[d] = math.exp(-h * cfg[_K_INVTAU + d])
-    accumulate_phi(phi, fn, decay, tmp9)
+    accumulate_phi(phi, fn, decay)
     fs[_F_DTACC] += h
 
 
@@ -271,7 +271,7 @@ def _epoch_due(fs, gq, ght, tk, per):
 
 @njit(cache=True)
 def _bridge_gap(x, sens, p, phi, fs, cnt, cfg, ti, t_before, dt, dthc, dvc, sample, gq, ght,
-                ep, fills, bases, up, gl, w, fn, decay, tmp9, sth, sdv):
+                ep, fills, bases, up, gl, w, fn, decay, sth, sdv):
     """Propagate over an IMU gap ``(t_before, ti]`` whose compensated increments are ``dthc``, ``dvc``.
 
     The increments of a gap give only the mean angular rate and specific force over it.  The gap
@@ -296,7 +296,7 @@ def _bridge_gap(x, sens, p, phi, fs, cnt, cfg, ti, t_before, dt, dthc, dvc, samp
     tb = t_before
     for k in range(1, m + 1):
         tk = ti if k == m else t_before + k * h
-        _step(x, sens, phi, fs, cfg, w[0], sth, sdv, h, fn, decay, tmp9)
+        _step(x, sens, phi, fs, cfg, w[0], sth, sdv, h, fn, decay)
         fs[_F_GAPTAU] = dt if k == m else k * h
         if k == m or _epoch_due(fs, gq, ght, tk, per):
             _epoch(x, sens, p, phi, fs, cnt, cfg, tk, tb, sample, gq, ght, ep, fills, bases, up, gl, w)
@@ -318,7 +318,6 @@ def _forward_kernel(x, sens, p, phi, fs, cnt, cfg, gaps, t, dth, dvl, i0, gq, gh
     w = _scratch()
     c = w[0]
     fn = np.zeros((9, 21))
-    tmp9 = np.empty((9, 21))
     decay = np.empty(12)
     dthc = np.empty(3)
     dvc = np.empty(3)
@@ -413,12 +412,12 @@ def _forward_kernel(x, sens, p, phi, fs, cnt, cfg, gaps, t, dth, dvl, i0, gq, gh
                 gaps[k, 0] = ti
                 gaps[k, 1] = dt
             _bridge_gap(x, sens, p, phi, fs, cnt, cfg, ti, t_before, dt, dthc, dvc, sample, gq, ght,
-                        ep, fills, bases, up, gl, w, fn, decay, tmp9, sth, sdv)
+                        ep, fills, bases, up, gl, w, fn, decay, sth, sdv)
             _write_out(out[fills[0]], ti, x, fs, dthc, dvc, dt)
             fills[0] += 1
             cnt[_C_PROC] += 1
             continue
-        _step(x, sens, phi, fs, cfg, c, dthc, dvc, dt, fn, decay, tmp9)
+        _step(x, sens, phi, fs, cfg, c, dthc, dvc, dt, fn, decay)
         fs[_F_TPREV] = ti
         if fs[_F_FORCE] != 0.0 or _epoch_due(fs, gq, ght, ti, per):
             fs[_F_FORCE] = 0.0

@@ -70,12 +70,12 @@ def test_transition_matches_numerical_jacobian_of_mechanization():
         jac[:, j] = (_nav_error(run(e), xn) - _nav_error(run(-e), xn)) / (2 * eps[j])
     x = sd.make_state(LAT0, LON0, H0, V0, Q0)
     phi = np.eye(21)
-    fn, tmp, c = np.zeros((9, 21)), np.zeros((9, 21)), np.zeros((3, 3))
+    fn, c = np.zeros((9, 21)), np.zeros((3, 3))
     for i in range(n):
         sd.ins_step_nb(x, dth[i], dvl[i], dt)
         att.q2dcm_into_nb(x[6:10], c)
         build_fdt(x[0], x[2], x[3], x[4], x[5], c, dth[i], dvl[i], dt, np.zeros(12), fn)
-        accumulate_phi(phi, fn, np.ones(12), tmp)
+        accumulate_phi(phi, fn, np.ones(12))
     rel = np.abs(phi[:9] - jac).max(axis=0) / np.abs(jac).max(axis=0)
     assert rel.max() < 2e-3, rel
     # the couplings that matter are large, so the comparison is not vacuous
@@ -88,17 +88,49 @@ def test_transition_second_order_terms_are_needed():
     dth, dvl = _motion(n, dt)
     x = sd.make_state(LAT0, LON0, H0, V0, Q0)
     phi1, phi2 = np.eye(21), np.eye(21)
-    fn, tmp, c = np.zeros((9, 21)), np.zeros((9, 21)), np.zeros((3, 3))
+    fn, c = np.zeros((9, 21)), np.zeros((3, 3))
     for i in range(n):
         sd.ins_step_nb(x, dth[i], dvl[i], dt)
         att.q2dcm_into_nb(x[6:10], c)
         build_fdt(x[0], x[2], x[3], x[4], x[5], c, dth[i], dvl[i], dt, np.zeros(12), fn)
-        accumulate_phi(phi1, fn, np.ones(12), tmp)
+        accumulate_phi(phi1, fn, np.ones(12))
         # first-order only: F dt rebuilt from a tiny dt and scaled (second-order terms vanish)
         build_fdt(x[0], x[2], x[3], x[4], x[5], c, dth[i] * 1e-6, dvl[i] * 1e-6, dt * 1e-6, np.zeros(12), fn)
-        accumulate_phi(phi2, fn * 1e6, np.ones(12), tmp)
+        accumulate_phi(phi2, fn * 1e6, np.ones(12))
     r = phi2[0, 7] / phi1[0, 7]
     assert 1 - 1.5 / n < r < 1 - 0.5 / n
+
+
+def test_accumulate_phi_is_the_plain_product_bit_for_bit():
+    """The in-place column form gives the doubles of ``M @ phi`` summed term by term in the
+    order of the plain loop (Python floats: an independent evaluation), over a product of
+    300 factors with the filter's sparsity, decays and signs."""
+    rng = np.random.default_rng(7)
+    x = sd.make_state(LAT0, LON0, H0, V0, Q0)
+    dth, dvl = _motion(300, 1 / 200)
+    fn, c = np.zeros((9, 21)), np.zeros((3, 3))
+    phi = np.eye(21)
+    ref = [[float(v) for v in row] for row in np.eye(21)]
+    for k in range(300):
+        sd.ins_step_nb(x, dth[k], dvl[k], 1 / 200)
+        att.q2dcm_into_nb(x[6:10], c)
+        build_fdt(x[0], x[2], x[3], x[4], x[5], c, dth[k], dvl[k], 1 / 200, rng.normal(0, 1e-3, 12), fn)
+        decay = np.exp(-rng.uniform(0, 1e-3, 12))
+        accumulate_phi(phi, fn, decay)
+        new = [row[:] for row in ref]
+        for i in range(9):
+            for j in range(21):
+                s = ref[i][j]
+                for m in range(9):
+                    s += float(fn[i, m]) * ref[m][j]
+                if j >= 9:
+                    s += float(fn[i, j]) * ref[j][j]
+                new[i][j] = s
+        for d in range(12):
+            new[9 + d][9 + d] = ref[9 + d][9 + d] * float(decay[d])
+        ref = new
+    assert np.array_equal(phi.view(np.int64), np.array(ref).view(np.int64)) and np.count_nonzero(phi[:9]) > 150
+    assert np.array_equal(phi[9:, 9:], np.diag(np.diag(phi[9:, 9:])))
 
 
 def _van_loan(f, qc, dt):
