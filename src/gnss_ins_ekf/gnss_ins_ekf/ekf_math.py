@@ -292,19 +292,12 @@ def step_error(e, fn, decay, tmp):
         e[9 + d] *= decay[d]
 
 
-@njit(cache=True)
-def matmul_bt_into(a, b, out):
-    """``out = a @ b.T``."""
-    n, m = a.shape
-    p = b.shape[0]
-    for i in range(n):
-        for j in range(p):
-            s = 0.0
-            for k in range(m):
-                s += a[i, k] * b[j, k]
-            out[i, j] = s
-
-
+# Transition matrices here are products of accumulate_phi's factors: rows 9..20 of ``phi`` (and of
+# ``D = phi - I``) are zero off the diagonal, and ``Qc'`` is zero outside its two 3 x 3 blocks and
+# the sensor diagonal.  The products below leave out the terms that are zero by that structure and
+# add the others in the order of the dense loop, from 0.0: the same doubles as the dense product
+# (a zero term adds +-0.0 to a sum that starts at +0.0 and so never is -0.0), for finite inputs.
+# 31 000 multiply-adds per covariance epoch fall to about 12 000.
 @njit(cache=True)
 def process_noise(phi, c, dens2, psd, dT, qc, t1, q):
     """Discrete process noise ``q`` (21, 21) of an interval ``dT`` with transition ``phi``.
@@ -337,9 +330,45 @@ def process_noise(phi, c, dens2, psd, dT, qc, t1, q):
         d[i, i] -= 1.0
     t2 = np.empty((21, 21))
     s = np.empty((21, 21))
-    matmul_into(d, qc, t1)
-    matmul_into(d, t1, t2)
-    matmul_bt_into(t1, d, s)
+    # t1: column j of Qc' is non-zero in rows 3..5 (j in 3..5), 6..8 (j in 6..8), j (j >= 9)
+    for i in range(21):
+        for j in range(3):
+            t1[i, j] = 0.0
+        for j in range(3, 9):
+            k0 = 3 if j < 6 else 6
+            t1[i, j] = 0.0 + d[i, k0] * qc[k0, j] + d[i, k0 + 1] * qc[k0 + 1, j] + d[i, k0 + 2] * qc[k0 + 2, j]
+        for j in range(9, 21):
+            t1[i, j] = 0.0 + d[i, j] * qc[j, j]
+    # t1 is zero in columns 0..2, in rows 9..20 of columns 3..8, and off the diagonal of rows 9..20
+    for i in range(21):
+        for j in range(3):
+            t2[i, j] = 0.0
+        if i < 9:
+            for j in range(3, 21):
+                acc = 0.0
+                for k in range(9):
+                    acc += d[i, k] * t1[k, j]
+                if j >= 9:
+                    acc += d[i, j] * t1[j, j]
+                t2[i, j] = acc
+        else:
+            for j in range(3, 21):
+                t2[i, j] = 0.0 + d[i, i] * t1[i, j] if j == i else 0.0
+    # s = t1 D^T: row i of t1 is non-zero in columns 3..20 (i < 9) or i (i >= 9); row j of D in
+    # all columns (j < 9) or j (j >= 9)
+    for i in range(21):
+        for j in range(21):
+            if i < 9 and j < 9:
+                acc = 0.0
+                for k in range(3, 21):
+                    acc += t1[i, k] * d[j, k]
+                s[i, j] = acc
+            elif i < 9:
+                s[i, j] = 0.0 + t1[i, j] * d[j, j]
+            elif j < 9:
+                s[i, j] = 0.0 + t1[i, i] * d[j, i]
+            else:
+                s[i, j] = 0.0 + t1[i, i] * d[i, i] if i == j else 0.0
     for i in range(21):
         for j in range(21):
             q[i, j] = (qc[i, j] * dT + 0.5 * (t1[i, j] + t1[j, i]) * dT + s[i, j] * dT / 3.0
@@ -350,8 +379,15 @@ def process_noise(phi, c, dens2, psd, dT, qc, t1, q):
 @njit(cache=True)
 def propagate_cov(p, phi, q, t1):
     """``p <- phi p phi^T + q`` (in place), symmetrized."""
-    matmul_into(phi, p, t1)
-    matmul_bt_into(t1, phi, p)
+    matmul_into(phi, p, t1)                  # skips the zeros of phi's rows 9..20
+    for i in range(21):                      # p = t1 phi^T: row j >= 9 of phi is phi[j, j] alone
+        for j in range(9):
+            acc = 0.0
+            for k in range(21):
+                acc += t1[i, k] * phi[j, k]
+            p[i, j] = acc
+        for j in range(9, 21):
+            p[i, j] = 0.0 + t1[i, j] * phi[j, j]
     for i in range(21):
         for j in range(21):
             p[i, j] += q[i, j]

@@ -18,7 +18,8 @@ from gnss_ins_ekf.ekf_math import (E_PM, E_SAMPLE, E_SLOT, E_T, N_PACK, U_PP, U_
                                    accumulate_phi, apply_correction, build_fdt, cholesky_inplace,
                                    correct_nav, gap_noise_end, gap_pos_var_inside, gate_reset_factor,
                                    gnss_innovation, gnss_update, inflate_nav, pack_sym,
-                                   phi_to_record, position_hph, process_noise, unpack_sym)
+                                   phi_to_record, position_hph, process_noise, propagate_cov,
+                                   unpack_sym)
 from gnss_ins_ekf.smoother import rts_backward
 
 LAT0, LON0, H0 = np.radians(30.5), np.radians(114.3), 50.0
@@ -131,6 +132,81 @@ def test_accumulate_phi_is_the_plain_product_bit_for_bit():
         ref = new
     assert np.array_equal(phi.view(np.int64), np.array(ref).view(np.int64)) and np.count_nonzero(phi[:9]) > 150
     assert np.array_equal(phi[9:, 9:], np.diag(np.diag(phi[9:, 9:])))
+
+
+def _dense(a, b, bt=False, skip_zero_a=False):
+    """``a @ b`` (``a @ b.T``) in Python floats, every term added in index order from 0.0."""
+    n = len(a)
+    out = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                if skip_zero_a and a[i][k] == 0.0:
+                    continue
+                s += a[i][k] * (b[j][k] if bt else b[k][j])
+            out[i][j] = s
+    return out
+
+
+def _sym(p):
+    n = len(p)
+    for i in range(n):
+        for j in range(i + 1, n):
+            p[i][j] = p[j][i] = 0.5 * (p[i][j] + p[j][i])
+    return p
+
+
+def test_structured_covariance_products_are_the_dense_ones_bit_for_bit():
+    """process_noise and propagate_cov leave out the terms that the structure of phi and Qc' makes
+    zero: the doubles are those of the dense products (Python floats, every term in index order),
+    with a random-constant sensor state (decay 1, D's diagonal 0) and a zero noise density."""
+    rng = np.random.default_rng(11)
+    x = sd.make_state(LAT0, LON0, H0, V0, Q0)
+    dth, dvl = _motion(40, 1 / 200)
+    fn, c = np.zeros((9, 21)), np.zeros((3, 3))
+    phi = np.eye(21)
+    decay = np.exp(-rng.uniform(0, 1e-3, 12))
+    decay[4] = 1.0
+    for k in range(40):
+        sd.ins_step_nb(x, dth[k], dvl[k], 1 / 200)
+        att.q2dcm_into_nb(x[6:10], c)
+        build_fdt(x[0], x[2], x[3], x[4], x[5], c, dth[k], dvl[k], 1 / 200, rng.normal(0, 1e-3, 12), fn)
+        accumulate_phi(phi, fn, decay)
+    dens2 = np.array([1e-6, 2e-6, 0.0, 3e-9, 4e-9, 5e-9])
+    psd = rng.uniform(1e-14, 1e-10, 12)
+    psd[7] = 0.0
+    dT = 40 / 200
+    qc_, t1_, q = np.empty((21, 21)), np.empty((21, 21)), np.empty((21, 21))
+    process_noise(phi, c, dens2, psd, dT, qc_, t1_, q)
+    # the dense reference
+    qc = [[0.0] * 21 for _ in range(21)]
+    for blk in range(2):
+        for i in range(3):
+            for j in range(3):
+                s = 0.0
+                for k in range(3):
+                    s += float(c[i, k]) * float(dens2[3 * blk + k]) * float(c[j, k])
+                qc[3 + 3 * blk + i][3 + 3 * blk + j] = s
+    for d in range(12):
+        qc[9 + d][9 + d] = float(psd[d])
+    dd = [[float(v) - (1.0 if i == j else 0.0) for j, v in enumerate(row)] for i, row in enumerate(phi)]
+    t1 = _dense(dd, qc, skip_zero_a=True)
+    t2 = _dense(dd, t1, skip_zero_a=True)
+    ss = _dense(t1, dd, bt=True)
+    qr = _sym([[qc[i][j] * dT + 0.5 * (t1[i][j] + t1[j][i]) * dT + ss[i][j] * dT / 3.0
+                - (t2[i][j] + t2[j][i]) * dT / 12.0 for j in range(21)] for i in range(21)])
+    assert np.array_equal(q.view(np.int64), np.array(qr).view(np.int64))
+    a = rng.normal(size=(21, 21))
+    p = a @ a.T * 1e-4 + np.eye(21) * 1e-6
+    pr = [[float(v) for v in row] for row in p]
+    propagate_cov(p, phi, q, np.empty((21, 21)))
+    ph = [[float(v) for v in row] for row in phi]
+    pr = _dense(_dense(ph, pr, skip_zero_a=True), ph, bt=True)
+    pr = _sym([[pr[i][j] + qr[i][j] for j in range(21)] for i in range(21)])
+    assert np.array_equal(p.view(np.int64), np.array(pr).view(np.int64))
+    # not vacuous: the couplings through D are in the result
+    assert np.count_nonzero(q[:9, 9:]) > 50 and np.count_nonzero(q[9:, 9:] - np.diag(np.diag(q[9:, 9:]))) == 0
 
 
 def _van_loan(f, qc, dt):
