@@ -99,6 +99,32 @@ def chol_solve_vec(low, b, x):
 
 
 @njit(cache=True)
+def chol_solve_mat(low, b, x):
+    """Solve ``L L^T x = b`` for the columns of ``b`` (n, m) into ``x`` (may alias ``b``): each
+    column gets the operations of :func:`chol_solve_vec` in its order (the same doubles), the
+    loops run along the rows (3 times faster than column by column for 21 x 21)."""
+    n, m = b.shape
+    for i in range(n):
+        for j in range(m):
+            x[i, j] = b[i, j]
+        for k in range(i):
+            lik = low[i, k]
+            for j in range(m):
+                x[i, j] -= lik * x[k, j]
+        d = low[i, i]
+        for j in range(m):
+            x[i, j] = x[i, j] / d
+    for i in range(n - 1, -1, -1):
+        for k in range(i + 1, n):
+            lki = low[k, i]
+            for j in range(m):
+                x[i, j] -= lki * x[k, j]
+        d = low[i, i]
+        for j in range(m):
+            x[i, j] = x[i, j] / d
+
+
+@njit(cache=True)
 def matmul_into(a, b, out):
     n, m = a.shape
     p = b.shape[1]

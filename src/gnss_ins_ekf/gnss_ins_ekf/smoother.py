@@ -36,8 +36,8 @@ from numba import njit
 
 from .attitude import q2dcm_into_nb
 from .ekf_math import (E_PM, E_SAMPLE, E_SENS, E_SLOT, E_T, N_PACK, O_DT, O_DTH, O_DVL, O_NAV, O_STD,
-                       O_T, U_PP, U_U, build_fdt, cholesky_inplace, chol_solve_vec, correct_nav,
-                       matmul_into, phi_from_record, step_error, symmetrize, unpack_sym)
+                       O_T, U_PP, U_U, build_fdt, cholesky_inplace, chol_solve_mat, chol_solve_vec,
+                       correct_nav, matmul_into, phi_from_record, step_error, symmetrize, unpack_sym)
 
 
 @njit(cache=True)
@@ -109,12 +109,7 @@ def rts_steps(ep, kb, up, want_cov, e_post, s_pre, ps_diag, ps, k_from, k_to):
             if ok:
                 # X = (P-)^-1 Phi P+ = C^T ;  Ps_k = P+ + X^T (Ps_{k+1} - P-) X
                 matmul_into(phi1, pp, g)
-                for j in range(21):
-                    for i in range(21):
-                        col[i] = g[i, j]
-                    chol_solve_vec(low, col, col)
-                    for i in range(21):
-                        x[i, j] = col[i]
+                chol_solve_mat(low, g, x)
                 unpack_sym(ep[k + 1 - kb, E_PM:E_PM + N_PACK], pm1)
                 for i in range(21):
                     for j in range(21):

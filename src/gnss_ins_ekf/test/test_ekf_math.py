@@ -15,7 +15,8 @@ from gnss_ins_ekf import attitude as att
 from gnss_ins_ekf import earth
 from gnss_ins_ekf import strapdown as sd
 from gnss_ins_ekf.ekf_math import (E_PM, E_SAMPLE, E_SLOT, E_T, N_PACK, U_PP, U_U, W_EP, W_UP,
-                                   accumulate_phi, apply_correction, build_fdt, cholesky_inplace,
+                                   accumulate_phi, apply_correction, build_fdt, chol_solve_mat,
+                                   chol_solve_vec, cholesky_inplace,
                                    correct_nav, gap_noise_end, gap_pos_var_inside, gate_reset_factor,
                                    gnss_innovation, gnss_update, inflate_nav, pack_sym,
                                    phi_to_record, position_hph, process_noise, propagate_cov,
@@ -394,6 +395,19 @@ def test_pack_unpack_and_cholesky():
     low = np.zeros((21, 21))
     assert cholesky_inplace(p, low)
     assert np.allclose(low, np.linalg.cholesky(p))
+    # the solve for a matrix: the doubles of the vector solve column by column, and it solves
+    b = rng.normal(size=(21, 21))
+    x = np.empty((21, 21))
+    chol_solve_mat(low, b, x)
+    cols = np.empty((21, 21))
+    for j in range(21):
+        col = b[:, j].copy()
+        chol_solve_vec(low, col, col)
+        cols[:, j] = col
+    assert np.array_equal(x.view(np.int64), cols.view(np.int64))
+    assert np.allclose(p @ x, b, rtol=0, atol=1e-12 * np.abs(b).max())
+    chol_solve_mat(low, b, b)                  # in place
+    assert np.array_equal(b.view(np.int64), cols.view(np.int64))
     p[5, 5] = -1.0
     assert not cholesky_inplace(p, low)
 
