@@ -153,7 +153,9 @@ def rotate_covariance(p, r):
     n = p.shape[-1]
     if n % 3 or p.shape[-2] != n:
         raise ValueError(f'rotate_covariance: need a square (3k x 3k) matrix, got shape {p.shape}')
-    big = np.kron(np.eye(n // 3), r)
+    # one block: diag(r) is r itself (np.kron(np.eye(1), r) has the same doubles, at 8x the time of
+    # the products; it was most of the cost of every GNSS fix the filter takes)
+    big = np.asarray(r, dtype=np.float64) if n == 3 else np.kron(np.eye(n // 3), r)
     return big @ p @ big.T
 
 

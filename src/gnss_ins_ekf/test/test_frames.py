@@ -96,6 +96,23 @@ def test_covariances():
         frames.rotate_covariance(np.eye(4), np.eye(3))
 
 
+def test_one_block_rotation_is_the_block_diagonal_one_bit_for_bit():
+    """A 3x3 covariance (one per GNSS fix) skips building diag(r): the same doubles as the
+    block-diagonal product, one matrix and a stack, for a rotation with negative and irrational
+    entries (R_ENU_NED alone could hide a wrong transpose: it is symmetric)."""
+    rng = np.random.default_rng(15)
+    m = rng.normal(size=(5, 3, 3))
+    p = m @ np.swapaxes(m, -1, -2)
+    c, s = np.cos(0.7), np.sin(0.7)
+    r = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, -1.0]])
+    big = np.kron(np.eye(1), r)
+    for pk in (p[0], p):
+        got = frames.rotate_covariance(pk, r)
+        assert np.array_equal(got, big @ pk @ big.T)
+        assert not np.allclose(got, big.T @ pk @ big)
+    assert np.array_equal(frames.cov_enu_to_ned(p[1]), frames.R_ENU_NED @ p[1] @ frames.R_ENU_NED.T)
+
+
 def test_map_orientation_far_from_datum():
     """Orientation w.r.t. the map axes: identity rotation at the datum, the ECEF-derived tilt far away,
     and an exact round trip; independent check through ECEF vectors."""
