@@ -18,8 +18,10 @@ import datetime
 import hashlib
 import json
 import math
+import os
 import pathlib
 import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -238,13 +240,33 @@ def test_synthetic_is_deterministic(tmp_path, synth_bag):
 
 
 #: sha256 of the raw /gnss/fix messages of `synthetic --duration 120 --seed 3`, measured with the code
-#: before the GNSS error models existed (commit 209a427): the white default is unchanged bit for bit
+#: before the GNSS error models existed (commit 209a427) on a CPU without AVX-512.  numpy's float64
+#: sin/cos/exp take other code paths on an AVX-512 CPU (the last bit differs), so there the test
+#: makes the bag again with those paths off (NPY_DISABLE_CPU_FEATURES=X86_V4) to compare it
 WHITE_FIX_SHA256 = 'b67977d2c673583e613d38862da0726847c8a0a8bd149b4d12017f765000262f'
+
+
+def _fixes_without_avx512(tmp_path):
+    """The raw /gnss/fix messages of the fixture's bag made in a process whose numpy does not use
+    its AVX-512 paths."""
+    out = tmp_path / 'no-avx512'
+    env = dict(os.environ, NPY_DISABLE_CPU_FEATURES='X86_V4')
+    code = ('import sys; import numpy; from graft_imu import basebag; '
+            'assert not numpy._core._multiarray_umath.__cpu_features__["AVX512_SKX"]; '
+            'sys.exit(basebag.main(sys.argv[1:]))')
+    r = subprocess.run([sys.executable, '-c', code, 'synthetic', '--duration', '120', '--seed', '3', '-o', str(out),
+                        '-q'], env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    return read_bag(out, ['/gnss/fix'])['/gnss/fix']['raw']
 
 
 def test_white_default_fixes_unchanged_bit_for_bit(synth_bag, tmp_path):
     path, bag = synth_bag
-    assert hashlib.sha256(b''.join(bag['/gnss/fix']['raw'])).hexdigest() == WHITE_FIX_SHA256
+    features = np._core._multiarray_umath.__cpu_features__
+    if not (features.get('AVX2') and features.get('FMA3')):
+        pytest.skip('the reference hash was measured with numpy on an AVX2 + FMA CPU; this one has neither path')
+    raw = _fixes_without_avx512(tmp_path) if features.get('AVX512_SKX') else bag['/gnss/fix']['raw']
+    assert hashlib.sha256(b''.join(raw)).hexdigest() == WHITE_FIX_SHA256
     assert bagio.gnss_model(path) == gnss_sim.make_model().to_dict()
     out = tmp_path / 'white'
     assert bb.main(['synthetic', '--duration', '120', '--seed', '3', '--gnss-model', 'white', '--sigma-h', '0.01',
