@@ -161,15 +161,21 @@ def _sums_allantools(y, rate, m):
 
 
 # sums of squared second differences of the phase ``x`` per factor; only re-association is allowed
-# (a vectorised sum), NaN never reaches the dense kernel
+# (a vectorised sum), NaN never reaches the dense kernel.  The three taps are read through slices
+# indexed from 0: ``x[j + 2 * mm]`` with a signed index kept LLVM from vectorising the loop (9 times
+# slower: 90 against 10 ms for 19 factors of 720 000 samples)
 @njit(cache=True, nogil=True, fastmath={'reassoc', 'contract'})
 def _nb_dense(x, m):
     out = np.zeros(m.shape[0])
     for k in range(m.shape[0]):
         mm = m[k]
+        n = x.shape[0] - 2 * mm
+        if n <= 0:
+            continue
+        a, b, c = x[2 * mm:], x[mm:], x[:n]
         s = 0.0
-        for j in range(x.shape[0] - 2 * mm):
-            d = x[j + 2 * mm] - 2.0 * x[j + mm] + x[j]
+        for j in range(n):
+            d = a[j] - 2.0 * b[j] + c[j]
             s += d * d
         out[k] = s
     return out
@@ -182,15 +188,20 @@ def _nb_masked(x, bad, m):
     cnt = np.zeros(m.shape[0], dtype=np.int64)
     for k in range(m.shape[0]):
         mm = m[k]
+        n = x.shape[0] - 2 * mm
+        if n <= 0:
+            continue
+        a, b, c = x[2 * mm:], x[mm:], x[:n]
+        ba, bc = bad[2 * mm:], bad[:n]
         s = 0.0
-        c = 0
-        for j in range(x.shape[0] - 2 * mm):
-            if bad[j + 2 * mm] == bad[j]:
-                d = x[j + 2 * mm] - 2.0 * x[j + mm] + x[j]
+        cn = 0
+        for j in range(n):
+            if ba[j] == bc[j]:
+                d = a[j] - 2.0 * b[j] + c[j]
                 s += d * d
-                c += 1
+                cn += 1
         out[k] = s
-        cnt[k] = c
+        cnt[k] = cn
     return out, cnt
 
 

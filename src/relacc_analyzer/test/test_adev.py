@@ -204,3 +204,24 @@ def test_ratio_equals_analytic_value(engine):
     truth = np.mean(pointwise)
     assert npts == 8
     assert ratio == pytest.approx(truth, rel=0.01)
+
+
+def test_numba_window_sums_are_the_brute_force_ones():
+    """The compiled sums of squared second differences, dense and with NaN windows skipped, against
+    a plain loop over every window, for factors up to and past half the series (no window: 0)."""
+    rng = np.random.default_rng(21)
+    x = np.cumsum(rng.standard_normal(301))
+    bad = np.concatenate(([0], np.cumsum(rng.random(300) < 0.02)))
+    m = np.array([1, 2, 3, 17, 100, 150, 151, 400], dtype=np.int64)
+    want_s, want_masked, want_n = [], [], []
+    for mm in m:
+        w = [(j, x[j + 2 * mm] - 2.0 * x[j + mm] + x[j]) for j in range(max(0, x.size - 2 * mm))]
+        want_s.append(sum(d * d for _j, d in w))
+        keep = [d for j, d in w if bad[j + 2 * mm] == bad[j]]
+        want_masked.append(sum(d * d for d in keep))
+        want_n.append(len(keep))
+    np.testing.assert_allclose(A._nb_dense(x, m), want_s, rtol=1e-12, atol=0)
+    s, n = A._nb_masked(x, bad, m)
+    np.testing.assert_allclose(s, want_masked, rtol=1e-12, atol=0)
+    np.testing.assert_array_equal(n, want_n)
+    assert want_n[-2:] == [0, 0] and 0 < want_n[0] < 300
