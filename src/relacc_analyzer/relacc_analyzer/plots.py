@@ -52,6 +52,7 @@ def adev_figure(path, title, curves, labels, unit, band, intervals=None):
     hi (T, 3))} (Monte Carlo seeds) shaded around each line in its colour.
     """
     plt = _pyplot()
+    from matplotlib.ticker import LogLocator
     fig, axes = plt.subplots(3, 1, figsize=(7.5, 10), sharex=True, layout='constrained')
     for k, ax in enumerate(axes):
         ax.axvspan(band[0], band[1], color='#ffd54f', alpha=0.3, lw=0,
@@ -74,6 +75,8 @@ def adev_figure(path, title, curves, labels, unit, band, intervals=None):
                     ax.fill_between(taus[okb], np.maximum(lo[okb], y[okb] * 1e-3), hi[okb],
                                     color=CLASS_COLORS[cls], alpha=0.18, lw=0)
         ax.set_ylabel(f'ADEV of {labels[k]} error [{unit}]')
+        for axis in (ax.xaxis, ax.yaxis):        # minor grid at 2 and 5 per decade (the 1-2-5 grid):
+            axis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))   # 8 per decade took 40 % of the figure's time
         ax.grid(True, which='major', alpha=0.5)
         ax.grid(True, which='minor', alpha=0.15)
     axes[-1].set_xlabel('averaging time τ [s]')
