@@ -50,3 +50,18 @@ def test_a_task_that_keeps_killing_workers_fails_with_killed_worker():
     with Engine(workers=1, say=lambda m: None) as eng:
         res = eng.run([Task('d', T.always_dies, (1,))])
     assert res['d'][0] == 'failed' and killed_worker(res['d'][1]), res['d']
+
+
+@pytest.mark.parametrize('fail', [False, True], ids=['warm', 'warm-fails'])
+def test_warm_up_runs_once_on_every_worker_before_its_tasks(tmp_path, fail):
+    """``run(..., warm=...)``: each worker process runs it once, before the tasks it gets (the
+    chains that wait for a first one find the bag decoded); a failing warm-up fails no task."""
+    tasks = [Task('first', T.warmed, (0,))] + [Task(f't{i}', T.warmed, (i,), ('first',)) for i in range(1, 7)]
+    with Engine(workers=2, say=lambda m: None) as eng:
+        res = eng.run(tasks, warm=(T.warm_up, (str(tmp_path), fail)))
+    pids = sorted(p.name for p in tmp_path.iterdir())
+    assert len(pids) == 2, pids
+    assert all(s == 'ok' for s, _v in res.values()), res
+    assert {str(v[1]) for _s, v in res.values()} <= set(pids)
+    assert all(v[2] for _s, v in res.values()), res           # every task ran after its worker's warm-up
+    assert sorted(v[0] for _s, v in res.values()) == list(range(7))

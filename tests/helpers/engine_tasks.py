@@ -32,3 +32,19 @@ def chain_dies_on_awn(chain, *args):
         os.kill(os.getpid(), signal.SIGKILL)
     from relacc_analyzer import batch
     return batch.experiment_chain(chain, *args)
+
+
+_WARMED = {}
+
+
+def warm_up(directory, fail=False):
+    """An engine warm-up: a file named by this process's pid in ``directory``, a flag in the process."""
+    Path(directory, str(os.getpid())).write_text('')
+    _WARMED['done'] = True
+    if fail:
+        raise RuntimeError('warm-up fails on purpose')
+
+
+def warmed(x, *deps):
+    """``(x, pid, whether this process ran warm_up before)``."""
+    return x, os.getpid(), bool(_WARMED.get('done'))

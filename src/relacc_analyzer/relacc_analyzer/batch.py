@@ -407,6 +407,12 @@ def experiment_chain(chain, cfg, facts, out, exact_stream, *_deps):
     return run_chain(data, chain, cfg, facts, out, exact_stream)
 
 
+def _warm_bag(facts, cfg):
+    """The bag decoded into this worker's cache (:func:`cached_bag`) as :func:`experiment_chain`
+    will ask for it; nothing returned (the copy stays in the worker)."""
+    cached_bag(facts['bag'], cfg['player'], use_bag_reference(cfg, facts), facts.get('_plan'))
+
+
 def run_chains(chains, cfg, facts, out, progress=True, jobs=None, exact_stream=False):
     """Every chain on the engine (:mod:`relacc_analyzer.engine`): one job = in this process,
     in order; more = a Dask LocalCluster of ``jobs`` worker processes, the clean chain before the
@@ -433,7 +439,8 @@ def run_chains(chains, cfg, facts, out, progress=True, jobs=None, exact_stream=F
             durations[task.key] = value['duration_s']
     try:
         with Engine(workers=min(jobs, total), serial=serial, say=say if progress else (lambda m: None)) as eng:
-            res = eng.run(tasks, done, bar)
+            # every worker decodes the bag at the start (the chains that need the clean one wait)
+            res = eng.run(tasks, done, bar, warm=(_warm_bag, (sent, cfg)))
     finally:
         bar.close()
     records = [res[c.name][1] if res[c.name][0] == 'ok' else None for c in chains]

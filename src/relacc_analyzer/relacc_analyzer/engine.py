@@ -44,6 +44,13 @@ def _call(fn, args, *dep_results):
     return fn(*args, *dep_results)
 
 
+def _warm(fn, args):
+    try:
+        fn(*args)
+    except Exception:       # noqa: BLE001  the tasks do the same work and report its failure
+        pass
+
+
 def topological(tasks):
     """The tasks in an order where every task comes after its dependencies (stable otherwise)."""
     by_key = {t.key: t for t in tasks}
@@ -147,6 +154,12 @@ class Engine:
                                         dashboard_address=':0' if dashboard_available() else None,
                                         silence_logs=logging.CRITICAL)   # not the shutdown chatter of workers
             self.client = Client(self.cluster, set_as_default=False)
+            try:                        # every worker is there for run(warm=...)
+                self.client.wait_for_workers(self.workers, timeout=120)
+            except TimeoutError:
+                self.__exit__()
+                raise EngineError(f'Dask LocalCluster: {self.workers} worker process(es) did not start '
+                                  f'within 120 s') from None
             self._log(f'engine: Dask LocalCluster, {self.workers} worker process(es), 1 thread each')
         link = getattr(self.client, 'dashboard_link', None) if dashboard_available() else None
         if link:
@@ -163,13 +176,17 @@ class Engine:
         self.client = self.cluster = None
         return False
 
-    def run(self, tasks, on_done=None, progress=None):
+    def run(self, tasks, on_done=None, progress=None, warm=None):
         """Every task; ``{key: ('ok', result) | ('failed', exception)}``.  ``on_done(task, status,
-        value)`` after each (in completion order); ``progress``: a :class:`Progress`."""
+        value)`` after each (in completion order); ``progress``: a :class:`Progress`.  ``warm``:
+        ``(function, args)`` run once on every worker there is at the start, beside the tasks (e.g.
+        decoding the bag the tasks read into a per-process cache, while a first task holds the
+        others back); its result is dropped and its failure ignored: the tasks do the same work
+        and report what fails.  Not run serially (the caller does that work itself)."""
         order = topological(tasks)
         if self.serial:
             return self._run_serial(order, on_done, progress)
-        return self._run_dask(order, on_done, progress)
+        return self._run_dask(order, on_done, progress, warm)
 
     def _finish(self, out, t, status, value, on_done, progress):
         out[t.key] = (status, value)
@@ -195,13 +212,18 @@ class Engine:
                 self._finish(out, t, 'ok', value, on_done, progress)
         return out
 
-    def _run_dask(self, order, on_done, progress):
+    def _run_dask(self, order, on_done, progress, warm=None):
         """A task is submitted once its dependencies completed, with their results as values (not
         futures: a result held by a worker that dies later is then never computed again)."""
         from dask.distributed import as_completed
         token = uuid.uuid4().hex[:8]
         out, by_future, futures = {}, {}, {}
         waiting = list(order)
+        warms = []
+        if warm is not None:
+            for i, addr in enumerate(sorted(self.client.scheduler_info().get('workers', {}))):
+                warms.append(self.client.submit(_warm, warm[0], warm[1], key=f'relacc-warm-{i}-{token}',
+                                                workers=[addr], allow_other_workers=False, pure=False))
 
         def submit_ready(ac):
             for t in list(waiting):
@@ -240,7 +262,7 @@ class Engine:
                 f.release()
             return out
         finally:
-            pending = [f for f in futures.values() if not f.done()]
+            pending = [f for f in (*futures.values(), *warms) if not f.done()]
             if pending:
                 self.client.cancel(pending, force=True)
 
