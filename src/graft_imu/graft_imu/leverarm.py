@@ -268,6 +268,23 @@ def _topic_of(reader, name, msgtype):
     return cands[0] if len(cands) == 1 else None
 
 
+def _decode_topics(reader, wanted):
+    """``{topic: wire.decode_batch of all its messages}`` for ``wanted`` = ``{topic: (msgtype,
+    fields)}``, in one pass over the bag, block by block (its chunks: no Python work per message;
+    an hour of reference odometry at 200 Hz took 7 s one message at a time), stacked; a topic
+    without messages is None."""
+    from gnss_ins_ekf import wire
+    parts = {t: [] for t in wanted}
+    for topic, _m, _ts, raws in reader.message_blocks(list(wanted)):
+        if len(raws):
+            parts[topic].append(wire.decode_batch(raws, *wanted[topic]))
+
+    def stack(ps):
+        return {k: ([x for p in ps for x in p[k]] if isinstance(ps[0][k], list)
+                    else np.concatenate([p[k] for p in ps])) for k in ps[0]} if ps else None
+    return {t: stack(ps) for t, ps in parts.items()}
+
+
 def check_bag(reader, k_sigma=K_SIGMA):
     """The lever arm check of a bag (``bagio.BagReader``): its fixes (NavSatFix, covariance as
     sigmas; type 0 skipped) against ``/reference/odometry`` (map ENU at ``/datum``, interpolated
@@ -275,7 +292,6 @@ def check_bag(reader, k_sigma=K_SIGMA):
     ``/tf_static`` (IMU frame = the reference's child_frame_id, antenna = the fixes' frame_id),
     else zero (what ekf_node would use).  Returns the dict of :func:`check` plus ``bag`` facts, or
     None when the bag has no fixes or no reference to check them against."""
-    from gnss_ins_ekf import wire
     from .playback import static_transforms
     fix_t = _topic_of(reader, contract.GNSS_FIX, contract.NAVSATFIX)
     ref_t = _topic_of(reader, contract.REFERENCE_ODOMETRY, contract.ODOMETRY)
@@ -286,11 +302,11 @@ def check_bag(reader, k_sigma=K_SIGMA):
         m = reader.decode(mt, raw)
         datum = (math.radians(m.latitude), math.radians(m.longitude), float(m.altitude))
         break
-    fx = wire.decode_batch([raw for *_x, raw in reader.messages([fix_t])], contract.NAVSATFIX)
-    refs = [raw for *_x, raw in reader.messages([ref_t])]
-    if datum is None or not len(fx['stamp_ns']) or not refs:
+    got = _decode_topics(reader, {fix_t: (contract.NAVSATFIX, None),
+                                  ref_t: (contract.ODOMETRY, ('position', 'orientation'))})
+    fx, od = got[fix_t], got[ref_t]
+    if datum is None or fx is None or od is None:
         return None
-    od = wire.decode_batch(refs, contract.ODOMETRY, ('position', 'orientation'))
     ok = (fx['status'] >= 0) & (fx['position_covariance_type'] > 0)
     cov = fx['position_covariance']
     sig_ned = np.sqrt(np.abs(np.stack([cov[:, 4], cov[:, 0], cov[:, 8]], axis=1)))   # ENU diag -> NED
