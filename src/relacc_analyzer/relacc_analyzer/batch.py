@@ -393,6 +393,12 @@ def public_facts(facts):
     return {k: v for k, v in facts.items() if not k.startswith('_') or k == '_plan'}
 
 
+def chain_bag(facts, cfg):
+    """The decoded bag the chains of an experiment read: this process's copy (:func:`cached_bag`,
+    with the reference when the chains record it), decoded at the first call."""
+    return cached_bag(facts['bag'], cfg['player'], use_bag_reference(cfg, facts), facts.get('_plan'))
+
+
 def experiment_chain(chain, cfg, facts, out, exact_stream, *_deps):
     """One chain of an experiment as an engine task (the bag decoded once per worker).  What an
     attempt of this chain killed on another worker left (its run directories) is removed first:
@@ -403,14 +409,8 @@ def experiment_chain(chain, cfg, facts, out, exact_stream, *_deps):
         d = Path(out) / 'runs' / run_name(chain.grade, chain.error_class, mode, chain.run_suffix)
         if d.exists():
             shutil.rmtree(d)
-    data = cached_bag(facts['bag'], cfg['player'], use_bag_reference(cfg, facts), facts.get('_plan'))
+    data = chain_bag(facts, cfg)
     return run_chain(data, chain, cfg, facts, out, exact_stream)
-
-
-def _warm_bag(facts, cfg):
-    """The bag decoded into this worker's cache (:func:`cached_bag`) as :func:`experiment_chain`
-    will ask for it; nothing returned (the copy stays in the worker)."""
-    cached_bag(facts['bag'], cfg['player'], use_bag_reference(cfg, facts), facts.get('_plan'))
 
 
 def run_chains(chains, cfg, facts, out, progress=True, jobs=None, exact_stream=False):
@@ -424,7 +424,7 @@ def run_chains(chains, cfg, facts, out, progress=True, jobs=None, exact_stream=F
     total = len(chains)
     serial = jobs <= 1 or total <= 1
     if serial:      # the bag decoded here, once, for every chain
-        cached_bag(facts['bag'], cfg['player'], use_bag_reference(cfg, facts), facts.get('_plan'))
+        chain_bag(facts, cfg)
         if progress:
             say(f'batch: bag read in {time.monotonic() - t0:.1f} s')
     sent = facts if serial else public_facts(facts)
@@ -440,7 +440,7 @@ def run_chains(chains, cfg, facts, out, progress=True, jobs=None, exact_stream=F
     try:
         with Engine(workers=min(jobs, total), serial=serial, say=say if progress else (lambda m: None)) as eng:
             # every worker decodes the bag at the start (the chains that need the clean one wait)
-            res = eng.run(tasks, done, bar, warm=(_warm_bag, (sent, cfg)))
+            res = eng.run(tasks, done, bar, warm=(chain_bag, (sent, cfg)))
     finally:
         bar.close()
     records = [res[c.name][1] if res[c.name][0] == 'ok' else None for c in chains]
