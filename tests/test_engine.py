@@ -1,5 +1,7 @@
 """relacc_analyzer.engine: dependencies, failures and dying workers, serially and on a real
 Dask LocalCluster (worker processes)."""
+import os
+
 import pytest
 
 import engine_tasks as T
@@ -65,3 +67,19 @@ def test_warm_up_runs_once_on_every_worker_before_its_tasks(tmp_path, fail):
     assert {str(v[1]) for _s, v in res.values()} <= set(pids)
     assert all(v[2] for _s, v in res.values()), res           # every task ran after its worker's warm-up
     assert sorted(v[0] for _s, v in res.values()) == list(range(7))
+
+
+def test_workers_keep_freed_heap_memory():
+    """The LocalCluster's workers run without Dask's ``MALLOC_TRIM_THRESHOLD_=65536``: with it glibc
+    keeps a fixed 128 kB mmap threshold and gives every freed array back, so each of a chain's
+    arrays faulted its pages in again (10 million page faults, 67 s of system time in the Monte
+    Carlo N = 10 on the 10-min drive, against 1.4 million and 22 s without).  Dask's other worker
+    settings stay (one BLAS thread)."""
+    with Engine(workers=2, say=lambda m: None) as eng:
+        env = eng.client.run(os.environ.get, 'OMP_NUM_THREADS')
+        faults = eng.client.run(T.heap_faults)
+    assert set(env.values()) == {'1'}, env
+    pages = 200 * (1 << 20) // 4096
+    for trim, n in faults.values():
+        assert trim is None, faults
+        assert n < pages // 10, (n, pages)         # given back every round: >= 51 200 faults

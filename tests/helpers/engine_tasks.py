@@ -48,3 +48,18 @@ def warm_up(directory, fail=False):
 def warmed(x, *deps):
     """``(x, pid, whether this process ran warm_up before)``."""
     return x, os.getpid(), bool(_WARMED.get('done'))
+
+
+def heap_faults(n=200, size=1 << 20, *deps):
+    """``(MALLOC_TRIM_THRESHOLD_ in this process's environment, minor page faults of n rounds of
+    allocating, writing and freeing a ``size``-byte array)``: a heap that keeps what was freed
+    faults each page in once, one that gives it back to the kernel every round."""
+    import resource
+    import numpy as np
+    a = np.ones(size // 8)              # the heap's first growth and numpy's import out of the count
+    del a
+    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(n):
+        a = np.ones(size // 8)
+        del a
+    return os.environ.get('MALLOC_TRIM_THRESHOLD_'), resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0

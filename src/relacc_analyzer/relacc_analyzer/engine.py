@@ -9,7 +9,9 @@ task whose dependency failed is not run.  Dask reruns the tasks of a worker that
 worker (its ``allowed-failures``, default 3, before it gives up with ``KilledWorker``).  Ctrl-C
 cancels what is queued and closes the cluster the engine started; what completed stays done.
 Used by ``relacc-sweep`` (:mod:`relacc_analyzer.sweep.runner`) and by ``relacc-experiment --batch``
-(:func:`relacc_analyzer.batch.run_chains`): one code path.
+(:func:`relacc_analyzer.batch.run_chains`): one code path.  The LocalCluster's workers run
+without Dask's ``MALLOC_TRIM_THRESHOLD_`` (:data:`WORKER_MALLOC_ENV`; docs/sweeps.md for workers
+started by hand).
 """
 from __future__ import annotations
 
@@ -21,6 +23,11 @@ import time
 import uuid
 
 from .experiment.console import fmt_s
+
+#: glibc's heap settings of the LocalCluster's worker processes, in place of Dask's
+#: ``MALLOC_TRIM_THRESHOLD_=65536`` (``distributed.nanny.pre-spawn-environ``): with it every freed
+#: array of a chain went back to the kernel and the next one faulted its pages in again
+WORKER_MALLOC_ENV = {'MALLOC_TRIM_THRESHOLD_': None}
 
 
 @dataclasses.dataclass
@@ -150,9 +157,14 @@ class Engine:
             n = len(self.client.scheduler_info().get('workers', {}))
             self._log(f'engine: Dask scheduler {self.scheduler} ({n} worker(s) now)')
         else:
-            self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                        dashboard_address=':0' if dashboard_available() else None,
-                                        silence_logs=logging.CRITICAL)   # not the shutdown chatter of workers
+            import dask
+            env = {k: v for k, v in (dask.config.get('distributed.nanny.pre-spawn-environ') or {}).items()
+                   if k not in WORKER_MALLOC_ENV}
+            env.update({k: v for k, v in WORKER_MALLOC_ENV.items() if v is not None})
+            with dask.config.set({'distributed.nanny.pre-spawn-environ': env}):
+                self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                            dashboard_address=':0' if dashboard_available() else None,
+                                            silence_logs=logging.CRITICAL)   # not the shutdown chatter of workers
             self.client = Client(self.cluster, set_as_default=False)
             try:                        # every worker is there for run(warm=...)
                 self.client.wait_for_workers(self.workers, timeout=120)
