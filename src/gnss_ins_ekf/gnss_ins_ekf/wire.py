@@ -299,6 +299,15 @@ def decode_batch(raws, msgtype, fields=None) -> dict:
     return out
 
 
+def stack(parts) -> dict | None:
+    """The :func:`decode_batch` dicts of consecutive blocks of one topic as one: arrays
+    concatenated, lists (frame ids) joined; None for no blocks."""
+    if not parts:
+        return None
+    return {k: ([x for p in parts for x in p[k]] if isinstance(parts[0][k], list)
+                else np.concatenate([p[k] for p in parts])) for k in parts[0]}
+
+
 # ---------------------------------------------------------------------------------------------
 # encoding (little endian, as ROS 2 sends)
 

@@ -165,6 +165,21 @@ def test_batch_equals_one_by_one(msgtype, little):
         assert all(np.array_equal(part[k], full[k]) for k in part if k not in ('frame_id', 'child_frame_id'))
 
 
+@pytest.mark.parametrize('msgtype', TYPES)
+def test_stack_of_blocks_is_the_decode_of_all(msgtype):
+    """``stack`` of the blocks' ``decode_batch`` = ``decode_batch`` of all their messages (a block
+    of another layout, decoded message by message, included); no blocks: None."""
+    rng = np.random.default_rng(11)
+    raws = [pad4(serialize(msgtype, fields(msgtype, rng, 'gnss_link', 'imu_link'))) for _ in range(7)]
+    raws[5] = pad4(serialize(msgtype, fields(msgtype, rng, 'x', 'y')))
+    whole = wire.decode_batch(raws, msgtype)
+    got = wire.stack([wire.decode_batch(raws[a:b], msgtype) for a, b in ((0, 3), (3, 5), (5, 7))])
+    assert set(got) == set(whole)
+    for k, v in whole.items():
+        assert (got[k] == v) if isinstance(v, list) else (np.array_equal(got[k], v) and got[k].dtype == v.dtype), k
+    assert wire.stack([]) is None
+
+
 def test_batch_rejects_what_decode_rejects_or_another_stream():
     rng = np.random.default_rng(3)
     raws = [pad4(serialize(IMU, fields(IMU, rng, 'imu_link'))) for _ in range(5)]

@@ -278,11 +278,7 @@ def _decode_topics(reader, wanted):
     for topic, _m, _ts, raws in reader.message_blocks(list(wanted)):
         if len(raws):
             parts[topic].append(wire.decode_batch(raws, *wanted[topic]))
-
-    def stack(ps):
-        return {k: ([x for p in ps for x in p[k]] if isinstance(ps[0][k], list)
-                    else np.concatenate([p[k] for p in ps])) for k in ps[0]} if ps else None
-    return {t: stack(ps) for t, ps in parts.items()}
+    return {t: wire.stack(ps) for t, ps in parts.items()}
 
 
 def check_bag(reader, k_sigma=K_SIGMA):

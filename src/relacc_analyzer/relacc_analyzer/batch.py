@@ -112,12 +112,8 @@ def read_bag(bag, player_cfg, playback=None, with_reference=False):
                 refs.append(_odometry_values(raws))
     ref_ns, ref_vals = (np.concatenate([x[0] for x in refs]), np.concatenate([x[1] for x in refs])) \
         if refs else (None, None)
-    if imus:
-        imu = {k: np.concatenate([b[k] for b in imus]) for k in ('stamp_ns',) + imu_fields}
-        frame_id = imus[0]['frame_id'][0]
-    else:
-        imu = wire.decode_batch([], IMU, imu_fields)
-        frame_id = 'imu_link'
+    imu = wire.stack(imus) or wire.decode_batch([], IMU, imu_fields)
+    frame_id = imu['frame_id'][0] if imus else 'imu_link'
     block = (imu['stamp_ns'], imu['angular_velocity'], imu['linear_acceleration'], imu['orientation'],
              imu['orientation_covariance'][:, 0])
     return BagData(str(bag), *block, frame_id, fixes, ref_ns, ref_vals,
