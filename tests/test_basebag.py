@@ -264,7 +264,7 @@ def test_white_default_fixes_unchanged_bit_for_bit(synth_bag, tmp_path):
     path, bag = synth_bag
     features = np._core._multiarray_umath.__cpu_features__
     if not (features.get('AVX2') and features.get('FMA3')):
-        pytest.skip('the reference hash was measured with numpy on an AVX2 + FMA CPU; this one has neither path')
+        pytest.skip('the reference hash was measured with numpy on an AVX2 + FMA CPU; this one lacks AVX2 or FMA')
     raw = _fixes_without_avx512(tmp_path) if features.get('AVX512_SKX') else bag['/gnss/fix']['raw']
     assert hashlib.sha256(b''.join(raw)).hexdigest() == WHITE_FIX_SHA256
     assert bagio.gnss_model(path) == gnss_sim.make_model().to_dict()
