@@ -5,7 +5,7 @@ import os
 import pytest
 
 import engine_tasks as T
-from relacc_analyzer.engine import DependencyFailed, Engine, Task, killed_worker, topological
+from relacc_analyzer.engine import WORKER_MALLOC_ENV, DependencyFailed, Engine, Task, killed_worker, topological
 
 
 def _tasks():
@@ -70,16 +70,18 @@ def test_warm_up_runs_once_on_every_worker_before_its_tasks(tmp_path, fail):
 
 
 def test_workers_keep_freed_heap_memory():
-    """The LocalCluster's workers run without Dask's ``MALLOC_TRIM_THRESHOLD_=65536``: with it glibc
-    keeps a fixed 128 kB mmap threshold and gives every freed array back, so each of a chain's
-    arrays faulted its pages in again (10 million page faults, 67 s of system time in the Monte
-    Carlo N = 10 on the 10-min drive, against 1.4 million and 22 s without).  Dask's other worker
-    settings stay (one BLAS thread)."""
+    """The LocalCluster's workers run with :data:`WORKER_MALLOC_ENV` in place of Dask's
+    ``MALLOC_TRIM_THRESHOLD_=65536``: with Dask's, glibc kept a fixed 128 kB mmap threshold and gave
+    every freed array back, so each of a chain's arrays faulted its pages in again (10 million page
+    faults, 67 s of system time in the Monte Carlo N = 10 on the 10-min drive).  Arrays under the
+    4 MB threshold now reuse the heap.  Dask's other worker settings stay (one BLAS thread)."""
     with Engine(workers=2, say=lambda m: None) as eng:
         env = eng.client.run(os.environ.get, 'OMP_NUM_THREADS')
+        mmap = eng.client.run(os.environ.get, 'MALLOC_MMAP_THRESHOLD_')
         faults = eng.client.run(T.heap_faults)
     assert set(env.values()) == {'1'}, env
+    assert set(mmap.values()) == {str(WORKER_MALLOC_ENV['MALLOC_MMAP_THRESHOLD_'])}, mmap
     pages = 200 * (1 << 20) // 4096
     for trim, n in faults.values():
-        assert trim is None, faults
+        assert trim == str(WORKER_MALLOC_ENV['MALLOC_TRIM_THRESHOLD_']), faults
         assert n < pages // 10, (n, pages)         # given back every round: >= 51 200 faults

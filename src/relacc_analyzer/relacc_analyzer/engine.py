@@ -10,7 +10,7 @@ worker (its ``allowed-failures``, default 3, before it gives up with ``KilledWor
 cancels what is queued and closes the cluster the engine started; what completed stays done.
 Used by ``relacc-sweep`` (:mod:`relacc_analyzer.sweep.runner`) and by ``relacc-experiment --batch``
 (:func:`relacc_analyzer.batch.run_chains`): one code path.  The LocalCluster's workers run
-without Dask's ``MALLOC_TRIM_THRESHOLD_`` (:data:`WORKER_MALLOC_ENV`; docs/sweeps.md for workers
+with :data:`WORKER_MALLOC_ENV`, not Dask's ``MALLOC_TRIM_THRESHOLD_`` (docs/sweeps.md for workers
 started by hand).
 """
 from __future__ import annotations
@@ -25,9 +25,11 @@ import uuid
 from .experiment.console import fmt_s
 
 #: glibc's heap settings of the LocalCluster's worker processes, in place of Dask's
-#: ``MALLOC_TRIM_THRESHOLD_=65536`` (``distributed.nanny.pre-spawn-environ``): with it every freed
-#: array of a chain went back to the kernel and the next one faulted its pages in again
-WORKER_MALLOC_ENV = {'MALLOC_TRIM_THRESHOLD_': None}
+#: ``MALLOC_TRIM_THRESHOLD_=65536`` (``distributed.nanny.pre-spawn-environ``), which fixed the mmap
+#: threshold at 128 kB: every freed array of a chain went back to the kernel and the next one
+#: faulted its pages in again.  Here arrays under 4 MB reuse the heap; larger ones are fresh
+#: mappings, for which numpy asks for transparent huge pages.
+WORKER_MALLOC_ENV = {'MALLOC_TRIM_THRESHOLD_': 268435456, 'MALLOC_MMAP_THRESHOLD_': 4194304}
 
 
 @dataclasses.dataclass
@@ -158,9 +160,7 @@ class Engine:
             self._log(f'engine: Dask scheduler {self.scheduler} ({n} worker(s) now)')
         else:
             import dask
-            env = {k: v for k, v in (dask.config.get('distributed.nanny.pre-spawn-environ') or {}).items()
-                   if k not in WORKER_MALLOC_ENV}
-            env.update({k: v for k, v in WORKER_MALLOC_ENV.items() if v is not None})
+            env = {**(dask.config.get('distributed.nanny.pre-spawn-environ') or {}), **WORKER_MALLOC_ENV}
             with dask.config.set({'distributed.nanny.pre-spawn-environ': env}):
                 self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                             dashboard_address=':0' if dashboard_available() else None,
