@@ -99,7 +99,7 @@ def run_chain_task(task, root, *_deps):
         tmp.mkdir(parents=True)
         links = _link_clean(tmp, root, task) if task.clean_key else []
         cfg, facts = task.cell.cfg, task.cell.facts
-        data = B.cached_bag(task.cell.bag, cfg['player'], B.use_bag_reference(cfg, facts))
+        data = B.chain_bag(facts, cfg)          # facts['bag'] is the cell's bag
         rec = B.run_chain(data, task.chain, cfg, facts, tmp)
         for p in links:
             p.unlink()
